@@ -1,0 +1,48 @@
+"""The ``dmc`` command: a thin layer over the Python API.
+
+Each command module exposes ``register(subparsers)``, which adds its parser and sets
+``func(args) -> int``. User errors (``DmcError``) print on one line and exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+
+from dmc import __version__
+from dmc.errors import DmcError
+
+# Modules whose ``register`` adds subcommands, in the order ``dmc --help`` lists them.
+COMMAND_MODULES = ["dmc.commands.domains", "dmc.commands.data", "dmc.commands.demo"]
+
+
+def print_json(obj) -> None:
+    print(json.dumps(obj, indent=2, default=float))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="dmc", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"dmc {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except DmcError as e:
+        print(f"dmc {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

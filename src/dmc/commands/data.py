@@ -1,0 +1,82 @@
+"""``dmc data info|check|make``: inspect, validate and generate datasets."""
+
+from __future__ import annotations
+
+from dmc.commands import print_json
+
+
+def register(sub) -> None:
+    p = sub.add_parser("data", help="inspect, validate and make datasets")
+    dsub = p.add_subparsers(dest="data_command", required=True)
+
+    info = dsub.add_parser("info", help="sizes, dims, episodes and per-episode returns")
+    info.add_argument("file")
+    info.add_argument("--domain", help="also check the widths against this domain")
+    info.add_argument("--json", action="store_true")
+    info.set_defaults(func=run_info)
+
+    check = dsub.add_parser("check", help="validate against a domain and measure one-step dynamics fidelity")
+    check.add_argument("file")
+    check.add_argument("--domain", required=True)
+    check.add_argument("--sample", type=int, default=5000, help="transitions to simulate (default 5000)")
+    check.add_argument("--seed", type=int, default=0)
+    check.add_argument("--json", action="store_true")
+    check.set_defaults(func=run_check)
+
+    make = dsub.add_parser("make", help="roll out a behaviour policy into a D4RL-format file")
+    make.add_argument("--domain", required=True)
+    make.add_argument("--quality", required=True)
+    make.add_argument("--size", type=int, help="transitions (default: the quality's D4RL size)")
+    make.add_argument("--episodes", type=int, help="whole episodes instead of --size")
+    make.add_argument("--seed", type=int, default=0)
+    make.add_argument("--out", help="output .hdf5 (default: into the cache)")
+    make.add_argument("--json", action="store_true")
+    make.set_defaults(func=run_make)
+
+
+def run_info(args) -> int:
+    from dmc.data import load, summarize
+
+    s = summarize(load(args.file, domain=args.domain))
+    if args.json:
+        print_json(s)
+        return 0
+    r = s["returns"]
+    print(f"{s['file']}\n  transitions {s['n']}  obs {s['obs_dim']}  actions {s['action_dim']}")
+    print(f"  episodes {s['episodes']} (+{s['partial_episodes']} cut short by the end of the file)  "
+          f"terminals {s['terminals']}  timeouts {s['timeouts']}")
+    print(f"  return  min {r['min']:.2f}  max {r['max']:.2f}  mean {r['mean']:.2f}  std {r['std']:.2f}")
+    return 0
+
+
+def run_check(args) -> int:
+    from dmc.data import fidelity, load
+    from dmc.domains import get_domain
+
+    get_domain(args.domain)  # an unknown name fails before the file is read
+    data = load(args.file, domain=args.domain)
+    res = fidelity(data, args.domain, sample=args.sample, seed=args.seed)
+    res["ok"] = res["target_error"] < 0.5 * res["source_error"]
+    if args.json:
+        print_json(res)
+        return 0
+    print(f"{res['file']}: {res['n']} transitions, median one-step MAE")
+    print(f"  under {res['domain']:<22} {res['target_error']:.3e}")
+    print(f"  under {res['source_domain']:<22} {res['source_error']:.3e}")
+    verdict = "matches" if res["ok"] else "does NOT clearly match"
+    print(f"  ratio {res['ratio']:.3f}: the data {verdict} {res['domain']}")
+    return 0
+
+
+def run_make(args) -> int:
+    from dmc.benchmark.make import make_dataset
+
+    path, summary = make_dataset(args.domain, args.quality, size=args.size, episodes=args.episodes,
+                                 seed=args.seed, out=args.out)
+    if args.json:
+        print_json({"path": str(path), **summary})
+    else:
+        r = summary["returns"]
+        print(f"wrote {path}: {summary['n']} transitions, {summary['episodes']} episodes, "
+              f"return mean {r['mean']:.1f} (min {r['min']:.1f}, max {r['max']:.1f})")
+    return 0
