@@ -1,0 +1,92 @@
+"""A CVAE model of the target behaviour policy, pi_b^tar(a|s) (Eq. 11's regulariser).
+
+BCQ/SPOT-style: encoder q(z|s,a), decoder a = tanh(D(s, z)), latent 2|A|, hidden 750. Its ELBO,
+log p(a|s) >= E_q[-||a - D(s,z)||^2] - beta * KL(q || N(0, I)) (SPOT's estimate, beta 0.5, up to a
+constant), is the log-likelihood the policy regulariser maximises. The official DmC code creates
+this model but never trains it; here it is pre-trained on the target data before policy learning.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import optax
+from flax.training.train_state import TrainState
+
+from dmc.nn import MLP
+
+
+@dataclass(frozen=True)
+class CVAEConfig:
+    hidden: int = 750
+    steps: int = 10_000
+    batch: int = 256
+    lr: float = 1e-3
+    beta: float = 0.5
+
+
+class CVAE(nn.Module):
+    action_dim: int
+    hidden: int = 750
+
+    def setup(self):
+        latent = 2 * self.action_dim
+        self.encoder = MLP((self.hidden, self.hidden, 2 * latent))
+        self.decoder = MLP((self.hidden, self.hidden, self.action_dim))
+
+    def encode(self, obs, act):
+        mean, log_std = jnp.split(self.encoder(jnp.concatenate([obs, act], -1)), 2, -1)
+        return mean, jnp.clip(log_std, -4.0, 15.0)
+
+    def decode(self, obs, z):
+        return jnp.tanh(self.decoder(jnp.concatenate([obs, z], -1)))
+
+    def __call__(self, obs, act, key):
+        mean, log_std = self.encode(obs, act)
+        z = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
+        return self.decode(obs, z), mean, log_std
+
+
+def elbo(model: CVAE, params, obs, act, key, beta: float = 0.5):
+    """Per-sample ELBO, the estimate of log pi_b(a|s) used in Eq. 11 (one reparameterised z)."""
+    recon, mean, log_std = model.apply(params, obs, act, key)
+    kl = 0.5 * (mean**2 + jnp.exp(2 * log_std) - 1.0 - 2 * log_std).sum(-1)
+    return -((recon - act) ** 2).sum(-1) - beta * kl
+
+
+def init_cvae(key, obs_dim: int, action_dim: int, cfg: CVAEConfig) -> TrainState:
+    model = CVAE(action_dim, cfg.hidden)
+    params = model.init(key, jnp.zeros((1, obs_dim)), jnp.zeros((1, action_dim)), key)
+    return TrainState.create(apply_fn=model.apply, params=params, tx=optax.adam(cfg.lr))
+
+
+def train_cvae(key, obs, act, cfg: CVAEConfig = CVAEConfig(), chunk: int = 1000):
+    """Pre-train on (obs, act) (the target data) for ``cfg.steps`` steps, fused in scans of ``chunk``."""
+    obs, act = jnp.asarray(obs), jnp.asarray(act)
+    model = CVAE(act.shape[1], cfg.hidden)
+    key, k = jax.random.split(key)
+    state = init_cvae(k, obs.shape[1], act.shape[1], cfg)
+
+    def step(carry, _):
+        state, key = carry
+        key, k_idx, k_z = jax.random.split(key, 3)
+        idx = jax.random.randint(k_idx, (cfg.batch,), 0, obs.shape[0])
+
+        def loss_fn(p):
+            return -elbo(model, p, obs[idx], act[idx], k_z, cfg.beta).mean()
+
+        loss, g = jax.value_and_grad(loss_fn)(state.params)
+        return (state.apply_gradients(grads=g), key), loss
+
+    run = jax.jit(lambda s, k, n: jax.lax.scan(step, (s, k), None, length=n), static_argnums=2)
+    losses = []
+    done = 0
+    while done < cfg.steps:
+        n = min(chunk, cfg.steps - done)
+        (state, key), loss = run(state, key, n)
+        losses.append(float(loss.mean()))
+        done += n
+    return model, state.params, losses

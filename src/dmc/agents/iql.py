@@ -1,0 +1,131 @@
+"""IQL (Kostrikov et al.) with per-sample source weights: the learner DmC and the baselines share.
+
+One update step takes a source batch (with per-sample TD weights omega, from a source-sample
+treatment) and a target batch:
+  V:  expectile regression of min Q_target(s, a) on source ∪ target (IQL's value loss, appendix Eq. for IQL);
+  Q:  E_tar[(Q - r - gamma V(s'))^2] + E_src[omega (Q - r - gamma V(s'))^2]          (Eq. 10);
+  pi: AWR, exp(beta (Q - V)) clipped at 100 times -log pi(a|s), on source ∪ target,
+      minus lambda E_s[log pi_b^tar(pi(s)|s)] with the target-behaviour CVAE          (Eq. 11).
+With omega = 1 and lambda = 0 this is plain IQL on source ∪ target (the paper's IQL row).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax.training.train_state import TrainState
+
+from dmc.agents.cvae import CVAE, elbo
+from dmc.agents.networks import GaussianActor, TwinQ, ValueNet, gaussian_log_prob
+
+
+@dataclass(frozen=True)
+class IQLConfig:
+    hidden: tuple[int, ...] = (256, 256)
+    lr: float = 3e-4
+    gamma: float = 0.99
+    polyak: float = 0.005
+    expectile: float = 0.7
+    beta: float = 3.0  # inverse temperature of the advantage weights
+    adv_clip: float = 100.0  # exp(beta * A) is clipped here
+    steps: int = 1_000_000  # the actor's cosine schedule spans these
+    cvae_lambda: float = 0.1  # lambda of Eq. 11 (0 turns the regulariser off)
+
+
+def expectile_loss(diff, tau):
+    """|tau - 1(diff < 0)| diff^2 (IQL's asymmetric L2)."""
+    return jnp.abs(tau - (diff < 0).astype(diff.dtype)) * diff**2
+
+
+def init_iql(key, obs_dim: int, action_dim: int, cfg: IQLConfig) -> dict:
+    k_q, k_v, k_a, key = jax.random.split(key, 4)
+    o, a = jnp.zeros((1, obs_dim)), jnp.zeros((1, action_dim))
+    q_net, v_net, actor = TwinQ(cfg.hidden), ValueNet(cfg.hidden), GaussianActor(action_dim, cfg.hidden)
+    q_params = q_net.init(k_q, o, a)
+    schedule = optax.cosine_decay_schedule(cfg.lr, cfg.steps)
+    return {
+        "q": TrainState.create(apply_fn=q_net.apply, params=q_params, tx=optax.adam(cfg.lr)),
+        "q_target": q_params,
+        "v": TrainState.create(apply_fn=v_net.apply, params=v_net.init(k_v, o), tx=optax.adam(cfg.lr)),
+        "actor": TrainState.create(apply_fn=actor.apply, params=actor.init(k_a, o), tx=optax.adam(schedule)),
+        "key": key,
+        "step": jnp.zeros((), jnp.int32),
+    }
+
+
+def td_loss(q_pred, target, omega_src, n_src: int):
+    """Eq. 10: unweighted target TD^2 plus omega-weighted source TD^2, each a batch mean, per Q head.
+
+    ``q_pred`` is (2, n_src + n_tar) with the source rows first; ``omega_src`` is (n_src,).
+    """
+    td2 = (q_pred - target[None]) ** 2
+    src = (omega_src[None] * td2[:, :n_src]).mean(1)
+    tar = td2[:, n_src:].mean(1)
+    return (src + tar).sum()
+
+
+def make_update(cfg: IQLConfig, cvae_model: CVAE | None = None, cvae_params=None, cvae_beta: float = 0.5):
+    """The pure update ``(state, src, tar) -> (state, metrics)``.
+
+    ``src``/``tar`` are dicts of obs, act, rew, nxt, done; ``src["omega"]`` holds the TD weights.
+    """
+    use_prior = cvae_model is not None and cfg.cvae_lambda > 0
+
+    def update(state, src, tar):
+        n_src = src["obs"].shape[0]
+        cat = {k: jnp.concatenate([src[k], tar[k]]) for k in ("obs", "act", "rew", "nxt", "done")}
+        key, k_prior = jax.random.split(state["key"])
+        q_state, v_state, actor = state["q"], state["v"], state["actor"]
+
+        # V: expectile regression on the target network's min Q.
+        q_t = q_state.apply_fn(state["q_target"], cat["obs"], cat["act"]).min(0)
+
+        def v_loss_fn(p):
+            v = v_state.apply_fn(p, cat["obs"])
+            return expectile_loss(q_t - v, cfg.expectile).mean(), v
+
+        (v_loss, v), g = jax.value_and_grad(v_loss_fn, has_aux=True)(v_state.params)
+        v_state = v_state.apply_gradients(grads=g)
+
+        # Q: Eq. 10 with the updated V for the bootstrap.
+        target = cat["rew"] + cfg.gamma * (1.0 - cat["done"]) * v_state.apply_fn(v_state.params, cat["nxt"])
+        target = jax.lax.stop_gradient(target)
+
+        def q_loss_fn(p):
+            return td_loss(q_state.apply_fn(p, cat["obs"], cat["act"]), target, src["omega"], n_src)
+
+        q_loss, g = jax.value_and_grad(q_loss_fn)(q_state.params)
+        q_state = q_state.apply_gradients(grads=g)
+
+        # pi: AWR plus the target-behaviour prior (Eq. 11).
+        weights = jnp.minimum(jnp.exp(cfg.beta * (q_t - jax.lax.stop_gradient(v))), cfg.adv_clip)
+
+        def actor_loss_fn(p):
+            mean, log_std = actor.apply_fn(p, cat["obs"])
+            awr = -(weights * gaussian_log_prob(mean, log_std, cat["act"])).mean()
+            if not use_prior:
+                return awr, (awr, jnp.zeros(()))
+            log_b = elbo(cvae_model, cvae_params, cat["obs"], mean, k_prior, cvae_beta).mean()
+            return awr - cfg.cvae_lambda * log_b, (awr, log_b)
+
+        (a_loss, (awr, log_b)), g = jax.value_and_grad(actor_loss_fn, has_aux=True)(actor.params)
+        actor = actor.apply_gradients(grads=g)
+
+        q_target = optax.incremental_update(q_state.params, state["q_target"], cfg.polyak)
+        new = {"q": q_state, "q_target": q_target, "v": v_state, "actor": actor, "key": key,
+               "step": state["step"] + 1}
+        metrics = {"v_loss": v_loss, "q_loss": q_loss, "actor_loss": a_loss, "awr_loss": awr,
+                   "prior_log_lik": log_b, "v_mean": v.mean(), "omega_mean": src["omega"].mean(),
+                   "omega_kept": (src["omega"] > 0).mean()}
+        return new, metrics
+
+    return update
+
+
+def policy_action(state, obs):
+    """The deterministic action tanh(mu(s)) used for evaluation."""
+    mean, _ = state["actor"].apply_fn(state["actor"].params, obs)
+    return mean

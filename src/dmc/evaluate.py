@@ -1,0 +1,38 @@
+"""Evaluation in the target simulator: N episodes stepped together, deterministic policy."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from dmc.domains import get_domain, make_env, normalized_score
+
+
+def evaluate_policy(domain: str, act: Callable[[np.ndarray], np.ndarray], episodes: int = 10,
+                    seed: int = 100_000, max_episode_steps: int = 1000) -> dict:
+    """Return mean/std of the episode returns and the normalized score.
+
+    ``act`` maps a batch of observations (n, obs_dim) to actions; all live episodes are batched
+    into one call per time step, so a jitted policy costs one dispatch per step, not per env.
+    """
+    d = get_domain(domain)
+    envs = [make_env(d, max_episode_steps) for _ in range(episodes)]
+    obs = np.stack([e.reset(seed=seed + i)[0] for i, e in enumerate(envs)]).astype(np.float32)
+    alive = np.ones(episodes, bool)
+    returns = np.zeros(episodes)
+    try:
+        while alive.any():
+            actions = np.asarray(act(obs))
+            for i in np.flatnonzero(alive):
+                o, r, term, trunc, _ = envs[i].step(actions[i])
+                obs[i] = o
+                returns[i] += r
+                alive[i] = not (term or trunc)
+    finally:
+        for e in envs:
+            e.close()
+    mean = float(returns.mean())
+    return {"return_mean": mean, "return_std": float(returns.std()),
+            "normalized": float(normalized_score(d, mean)),
+            "normalized_std": float(normalized_score(d, returns).std())}

@@ -1,0 +1,89 @@
+"""DmC's learner: the Eq. 10 loss by hand, the CVAE prior, resume, and a tiny run that learns."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dmc.agents import CVAEConfig, IQLConfig, Treatment, elbo, expectile_loss, init_iql, make_update, td_loss, train_cvae
+from dmc.benchmark import random_policy, rollout
+from dmc.train import TrainConfig, train_offline
+
+
+def test_dmc_omega_filters_per_batch_and_weights_by_score():
+    w = jnp.array([0.9, 0.1, 0.5, 0.3, 0.7, 0.2])
+    omega = Treatment("dmc", xi=0.5).omega(w)
+    # per-batch median is 0.4: keep 0.9, 0.5, 0.7 with their own weights
+    np.testing.assert_allclose(omega, [0.9, 0, 0.5, 0, 0.7, 0])
+    np.testing.assert_allclose(Treatment("dmc", threshold=0.6).omega(w), [0.9, 0, 0, 0, 0.7, 0])
+    np.testing.assert_allclose(Treatment("uniform").omega(w), np.ones(6))
+    with pytest.raises(ValueError, match="unknown treatment"):
+        Treatment("nope").omega(w)
+
+
+def test_weighted_filtered_td_loss_equals_hand_value():
+    # two source rows (omega 0.8 and 0 = filtered out), two target rows; two Q heads
+    q_pred = jnp.array([[1.0, 2.0, 3.0, 4.0], [1.5, 2.5, 2.0, 5.0]])
+    target = jnp.array([0.0, 0.0, 1.0, 1.0])
+    omega = jnp.array([0.8, 0.0])
+    head1 = (0.8 * 1.0**2 + 0.0 * 2.0**2) / 2 + (2.0**2 + 3.0**2) / 2
+    head2 = (0.8 * 1.5**2 + 0.0 * 2.5**2) / 2 + (1.0**2 + 4.0**2) / 2
+    assert float(td_loss(q_pred, target, omega, n_src=2)) == pytest.approx(head1 + head2)
+
+
+def test_expectile_loss_is_asymmetric():
+    d = jnp.array([2.0, -2.0])
+    np.testing.assert_allclose(expectile_loss(d, 0.7), [0.7 * 4, 0.3 * 4], rtol=1e-6)
+
+
+def _dataset(domain, size, seed, noise=0.0, scale=0.8):
+    """A rollout of a fixed 'behaviour' (a smooth deterministic policy plus noise), for CVAE tests."""
+    rng_w = np.random.default_rng(123)
+    W = rng_w.normal(size=(11, 3)) * 0.3
+
+    def policy(obs, rng):
+        return np.clip(np.tanh(obs @ W) * scale + noise * rng.normal(size=(len(obs), 3)), -1, 1)
+
+    return rollout(domain, policy, size=size, seed=seed)
+
+
+def test_cvae_prefers_target_actions_over_random_ones():
+    data = _dataset("hopper-gravity", 1500, seed=0, noise=0.05)
+    model, params, losses = train_cvae(jax.random.PRNGKey(0), data.observations, data.actions,
+                                       CVAEConfig(hidden=128, steps=1500), chunk=500)
+    assert losses[-1] < losses[0]
+    held = _dataset("hopper-gravity", 300, seed=1, noise=0.05)
+    key = jax.random.PRNGKey(1)
+    ll_data = elbo(model, params, jnp.asarray(held.observations), jnp.asarray(held.actions), key)
+    rand = jax.random.uniform(key, held.actions.shape, minval=-1, maxval=1)
+    ll_rand = elbo(model, params, jnp.asarray(held.observations), rand, key)
+    assert float(ll_data.mean()) > float(ll_rand.mean()) + 0.5
+    assert float((ll_data > ll_rand).mean()) > 0.85
+
+
+def _tiny_setup(tmp_path, steps, name):
+    src = rollout("hopper-source", random_policy(3), size=2000, seed=0)
+    tar = _dataset("hopper-gravity", 500, seed=2, noise=0.1)
+    cfg = IQLConfig(hidden=(32, 32), steps=steps)
+    model, params, _ = train_cvae(jax.random.PRNGKey(0), tar.observations, tar.actions,
+                                  CVAEConfig(hidden=32, steps=100), chunk=100)
+    state = init_iql(jax.random.PRNGKey(1), 11, 3, cfg)
+    update = make_update(cfg, model, params)
+    scores = np.random.default_rng(0).uniform(size=len(src)).astype(np.float32)
+    tcfg = TrainConfig(steps=steps, eval_every=100, eval_episodes=2)
+    return lambda out, n=steps: train_offline(state, update, src, scores, tar, "hopper-gravity", Treatment(),
+                                              TrainConfig(**{**tcfg.__dict__, "steps": n}), tmp_path / out, quiet=True)
+
+
+def test_resume_gives_identical_parameters(tmp_path):
+    run = _tiny_setup(tmp_path, 300, "r")
+    full = run("full")
+    run("resumed", n=100)  # "killed" after the first checkpoint ...
+    resumed = run("resumed")  # ... and the same command run again
+    leaves_a = jax.tree.leaves(full["state"])
+    leaves_b = jax.tree.leaves(resumed["state"])
+    assert len(leaves_a) == len(leaves_b)
+    for a, b in zip(leaves_a, leaves_b):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert [r["normalized"] for r in full["curve"]] == [r["normalized"] for r in resumed["curve"]]
+    assert len(resumed["curve"]) == 3
