@@ -1,0 +1,87 @@
+"""Network building blocks every part shares: an MLP, a residual MLP, a random-Fourier embedding.
+
+All take ``dtype``: the dtype of the matmuls (parameters stay float32). ``jnp.bfloat16`` uses the
+AMX/tensor-core path; float32 is the default everywhere.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+Activation = Callable[[jax.Array], jax.Array]
+
+
+class MLP(nn.Module):
+    """Dense layers with an activation between them (and after the last, if ``activate_final``)."""
+
+    features: Sequence[int]
+    activation: Activation = nn.relu
+    activate_final: bool = False
+    dtype: jnp.dtype | None = None
+
+    @nn.compact
+    def __call__(self, x):
+        for i, f in enumerate(self.features):
+            x = nn.Dense(f, dtype=self.dtype, name=f"dense_{i}")(x)
+            if i < len(self.features) - 1 or self.activate_final:
+                x = self.activation(x)
+        return x
+
+
+class ResidualBlock(nn.Module):
+    """x + Dense(act(LN(x))): the SynthER residual block (LayerNorm optional, off in SynthER's config)."""
+
+    activation: Activation = nn.relu
+    layer_norm: bool = False
+    dtype: jnp.dtype | None = None
+
+    @nn.compact
+    def __call__(self, x):
+        h = nn.LayerNorm(dtype=self.dtype)(x) if self.layer_norm else x
+        return x + nn.Dense(x.shape[-1], dtype=self.dtype)(self.activation(h))
+
+
+class ResidualMLP(nn.Module):
+    """Dense(width) -> ``depth`` residual blocks -> [LN] -> act -> Dense(out): SynthER's ResidualMLP."""
+
+    width: int
+    depth: int
+    out_dim: int
+    activation: Activation = nn.relu
+    layer_norm: bool = False
+    dtype: jnp.dtype | None = None
+
+    @nn.compact
+    def __call__(self, x):
+        x = nn.Dense(self.width, dtype=self.dtype)(x)
+        for _ in range(self.depth):
+            x = ResidualBlock(self.activation, self.layer_norm, self.dtype)(x)
+        if self.layer_norm:
+            x = nn.LayerNorm(dtype=self.dtype)(x)
+        # the output layer runs in float32 so the denoised value keeps full precision
+        return nn.Dense(self.out_dim, dtype=jnp.float32)(self.activation(x).astype(jnp.float32))
+
+
+class FourierEmbedding(nn.Module):
+    """[t, sin(2π f t), cos(2π f t)] with fixed random frequencies f ~ N(0, 1) (width ``dim + 1``).
+
+    The frequencies are a parameter so that a checkpoint holds them, but no gradient reaches them
+    (random, not learned, Fourier features as in SynthER).
+    """
+
+    dim: int = 16
+
+    @nn.compact
+    def __call__(self, t):
+        if self.dim % 2:
+            raise ValueError(f"FourierEmbedding dim must be even, got {self.dim}")
+        freqs = self.param("frequencies", nn.initializers.normal(1.0), (self.dim // 2,))
+        freqs = jax.lax.stop_gradient(freqs)
+        t = jnp.asarray(t, jnp.float32).reshape(-1, 1)
+        angles = 2 * np.pi * t * freqs[None, :]
+        return jnp.concatenate([t, jnp.sin(angles), jnp.cos(angles)], axis=-1)
