@@ -8,18 +8,13 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import sys
 
 from dmc import __version__
 from dmc.errors import DmcError
 
 # Modules whose ``register`` adds subcommands, in the order ``dmc --help`` lists them.
-COMMAND_MODULES = ["dmc.commands.domains", "dmc.commands.data", "dmc.commands.demo"]
-
-
-def print_json(obj) -> None:
-    print(json.dumps(obj, indent=2, default=float))
+COMMAND_MODULES = ["dmc.commands.domains", "dmc.commands.data", "dmc.commands.run", "dmc.commands.demo"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,35 @@
+"""``dmc run``: one experiment, every stage, cached by content."""
+
+from __future__ import annotations
+
+from dmc.commands import print_json
+
+
+def register(sub) -> None:
+    p = sub.add_parser("run", help="run one task end to end: datasets, scores, diffusion, training, evaluation")
+    p.add_argument("--task", required=True, help="e.g. hopper-gravity-m-m")
+    p.add_argument("--algo", default="dmc")
+    p.add_argument("--profile", default="cpu", help="demo | cpu | paper")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--source", help="source dataset file (default: made with the behaviour policies)")
+    p.add_argument("--target", help="target dataset file (default: made with the behaviour policies)")
+    p.add_argument("--runs", default="runs", help="folder for run outputs (default runs/)")
+    p.add_argument("--name", help="run folder name (default <task>-<algo>-<profile>-s<seed>)")
+    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=run_cmd)
+
+
+def run_cmd(args) -> int:
+    from dmc.experiments import run
+
+    rec = run(args.task, args.algo, args.profile, args.seed, source=args.source, target=args.target,
+              runs_dir=args.runs, name=args.name, quiet=args.quiet or args.json)
+    if args.json:
+        print_json({k: rec[k] for k in ("task", "algo", "seed", "profile", "normalized_score", "stage_seconds")})
+        return 0
+    ns = rec["normalized_score"]
+    print(f"\n{rec['task']} {rec['algo']} seed {rec['seed']} ({rec['profile']}): "
+          f"normalized score last {ns['last']:.1f}, best {ns['best']:.1f}")
+    print("stage seconds: " + ", ".join(f"{k} {v:.1f}" for k, v in rec["stage_seconds"].items()))
+    return 0

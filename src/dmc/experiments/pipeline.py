@@ -1,0 +1,171 @@
+"""``run(task, algo, profile, seed)``: every stage of one experiment, each cached by content.
+
+  1. datasets   made with the behaviour policies if missing, or given as files
+  2. scores     the algorithm's gap estimator on (source, target)            -> cache
+  3. diffusion  guided EDM trained on (source, scores), synthetic samples     -> cache
+  4. prior      the target-behaviour CVAE, pre-trained on the target data      -> cache
+  5. train      IQL with the algorithm's source-sample treatment, evaluated in the target
+                simulator; resumable; written under runs/<name>/
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import jax
+import numpy as np
+from flax import serialization
+
+from dmc import __version__
+from dmc.agents import CVAE, CVAEConfig, IQLConfig, init_iql, make_update, train_cvae
+from dmc.data import Transitions, concatenate, load, write_hdf5
+from dmc.experiments.algos import Algo, get_algo
+from dmc.experiments.cache import cached_stage
+from dmc.experiments.profiles import RunProfile, get_run_profile
+from dmc.experiments.tasks import Task, parse_task
+from dmc.paths import atomic_path, file_sha256, write_text_atomic
+from dmc.train import TrainConfig, train_offline
+
+
+def _say(quiet: bool, msg: str) -> None:
+    if not quiet:
+        print(msg, flush=True)
+
+
+def dataset_path(domain: str, quality: str, profile: RunProfile, seed: int, role: str) -> Path:
+    """Make (or reuse) the dataset of ``quality`` in ``domain`` with the bundled behaviour policies."""
+    from dmc.benchmark.make import default_path, make_dataset
+
+    size = profile.source_size if role == "source" else None
+    episodes = profile.target_episodes if role == "target" else None
+    path = default_path(domain, quality, seed, size, episodes)
+    if not path.exists():
+        make_dataset(domain, quality, size=size, episodes=episodes, seed=seed, out=path)
+    return path
+
+
+def compute_scores(algo: Algo, source: Transitions, target: Transitions, profile: RunProfile) -> np.ndarray:
+    from dmc.gap import knn_scores
+
+    res = knn_scores(source, target, k=profile.knn_k, estimator=algo.estimator, exact=profile.knn_exact)
+    return np.asarray(res.scores, np.float32)
+
+
+def _stage_scores(algo, source, target, hashes, profile, quiet) -> tuple[np.ndarray, str]:
+    if algo.estimator is None:
+        return np.ones(len(source), np.float32), "ones"
+    config = {"estimator": algo.estimator, "k": profile.knn_k, "exact": profile.knn_exact}
+
+    def compute(folder: Path) -> dict:
+        w = compute_scores(algo, source, target, profile)
+        with atomic_path(folder / "scores.npy") as tmp:
+            np.save(tmp, w)
+        return {"n": len(w), "mean": float(w.mean())}
+
+    folder, _, hit = cached_stage("scores", config, {"source": hashes["source"], "target": hashes["target"]}, compute)
+    _say(quiet, f"[scores] {'cached' if hit else 'computed'}: {folder}")
+    return np.load(folder / "scores.npy", allow_pickle=False), file_sha256(folder / "scores.npy")
+
+
+def _stage_diffusion(algo, source, scores, hashes, profile, seed, quiet) -> tuple[Transitions, np.ndarray]:
+    from dmc.diffusion import train_and_generate
+
+    config = {"profile": profile.diffusion, "overrides": profile.diffusion_overrides, "seed": seed,
+              "guidance": algo.guidance}
+
+    def compute(folder: Path) -> dict:
+        synth, y = train_and_generate(source, scores, profile.diffusion, seed=seed, guidance=algo.guidance,
+                                      checkpoint=folder / "model.msgpack", quiet=quiet,
+                                      **profile.diffusion_overrides)
+        write_hdf5(synth, folder / "synthetic.hdf5")
+        with atomic_path(folder / "synthetic_scores.npy") as tmp:
+            np.save(tmp, np.asarray(y, np.float32))
+        return {"n": len(synth)}
+
+    inputs = {"source": hashes["source"], "scores": hashes["scores"]}
+    folder, _, hit = cached_stage("diffusion", config, inputs, compute)
+    _say(quiet, f"[diffusion] {'cached' if hit else 'trained'}: {folder}")
+    return load(folder / "synthetic.hdf5"), np.load(folder / "synthetic_scores.npy", allow_pickle=False)
+
+
+def _stage_prior(target, hashes, profile, seed, quiet):
+    cfg = CVAEConfig(hidden=profile.cvae_hidden, steps=profile.cvae_steps)
+    model = CVAE(target.action_dim, cfg.hidden)
+
+    def compute(folder: Path) -> dict:
+        _, params, losses = train_cvae(jax.random.PRNGKey(seed), target.observations, target.actions, cfg)
+        with atomic_path(folder / "cvae.msgpack") as tmp:
+            Path(tmp).write_bytes(serialization.to_bytes(params))
+        return {"loss_first": losses[0], "loss_last": losses[-1]}
+
+    folder, _, hit = cached_stage("prior", {**asdict(cfg), "seed": seed}, {"target": hashes["target"]}, compute)
+    _say(quiet, f"[prior] {'cached' if hit else 'trained'}: {folder}")
+    template = model.init(jax.random.PRNGKey(0), np.zeros((1, target.obs_dim), np.float32),
+                          np.zeros((1, target.action_dim), np.float32), jax.random.PRNGKey(0))
+    return model, serialization.from_bytes(template, (folder / "cvae.msgpack").read_bytes())
+
+
+def run(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cpu", seed: int = 0,
+        source: "str | Path | None" = None, target: "str | Path | None" = None,
+        runs_dir: "str | Path" = "runs", name: str | None = None, quiet: bool = False) -> dict:
+    """Run one experiment end to end and return its summary (also written to ``runs/<name>/result.json``)."""
+    t = parse_task(task) if isinstance(task, str) else task
+    a = get_algo(algo)
+    p = get_run_profile(profile)
+    name = name or f"{t.name}-{a.name}-{p.name}-s{seed}"
+    out = Path(runs_dir) / name
+    out.mkdir(parents=True, exist_ok=True)
+    seconds: dict[str, float] = {}
+
+    t0 = time.time()
+    src_path = Path(source) if source else dataset_path(t.source_domain, t.source_quality, p, 0, "source")
+    tar_path = Path(target) if target else dataset_path(t.target_domain, t.target_quality, p, 0, "target")
+    src = load(src_path, domain=t.source_domain)
+    tar = load(tar_path, domain=t.target_domain)
+    hashes = {"source": file_sha256(src_path), "target": file_sha256(tar_path)}
+    seconds["datasets"] = time.time() - t0
+    _say(quiet, f"[datasets] source {src_path} ({len(src)}), target {tar_path} ({len(tar)})")
+
+    t0 = time.time()
+    scores, hashes["scores"] = _stage_scores(a, src, tar, hashes, p, quiet)
+    seconds["scores"] = time.time() - t0
+
+    train_src, train_scores = src, scores
+    if a.diffusion:
+        t0 = time.time()
+        synth, synth_scores = _stage_diffusion(a, src, scores, hashes, p, seed, quiet)
+        train_src = concatenate([src.replace(qpos=None, qvel=None), synth])
+        train_scores = np.concatenate([scores, synth_scores]).astype(np.float32)
+        seconds["diffusion"] = time.time() - t0
+
+    t0 = time.time()
+    cvae_model, cvae_params = (None, None)
+    if a.cvae_lambda > 0:
+        cvae_model, cvae_params = _stage_prior(tar, hashes, p, seed, quiet)
+    seconds["prior"] = time.time() - t0
+
+    t0 = time.time()
+    cfg = IQLConfig(hidden=p.hidden, steps=p.iql_steps, cvae_lambda=a.cvae_lambda)
+    state = init_iql(jax.random.PRNGKey(seed), src.obs_dim, src.action_dim, cfg)
+    update = make_update(cfg, cvae_model, cvae_params)
+    tcfg = TrainConfig(steps=p.iql_steps, eval_every=p.eval_every, eval_episodes=p.eval_episodes, seed=seed)
+    _say(quiet, f"[train] {a.name}: {p.iql_steps} steps, evaluation every {p.eval_every} in {t.target_domain}")
+    res = train_offline(state, update, train_src, train_scores, tar, t.target_domain, a.treatment, tcfg, out, quiet)
+    seconds["train"] = time.time() - t0
+
+    record = {
+        "task": t.name, "algo": a.name, "seed": seed, "profile": p.name, "budgets": p.budgets(),
+        "normalized_score": res["normalized_score"],
+        "curve": [{"step": r["step"], "normalized": r["normalized"], "return_mean": r["return_mean"]}
+                  for r in res["curve"]],
+        "stage_seconds": seconds, "inputs": hashes, "source_file": str(src_path), "target_file": str(tar_path),
+        "dmc_version": __version__,
+    }
+    write_text_atomic(out / "result.json", json.dumps(record, indent=2))
+    with open(out / "metrics.jsonl", "w") as f:
+        for row in res["curve"]:
+            f.write(json.dumps(row) + "\n")
+    return record

@@ -1,0 +1,53 @@
+"""Run profiles: the budgets of every stage. ``demo`` minutes, ``cpu`` ≤ 30 min per DmC task on
+2 cores, ``paper`` the paper's and official code's budgets (for a GPU)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+from dmc.errors import DmcError
+
+
+@dataclass(frozen=True)
+class RunProfile:
+    name: str
+    source_size: int | None = None  # transitions of a made source dataset (None: the D4RL size)
+    target_episodes: int = 5
+    knn_k: int = 5
+    knn_exact: bool = False
+    diffusion: str = "demo"  # a dmc.diffusion profile name
+    diffusion_overrides: dict = field(default_factory=dict)
+    iql_steps: int = 1_000_000
+    eval_every: int = 5_000
+    eval_episodes: int = 10
+    hidden: tuple[int, ...] = (256, 256)
+    cvae_steps: int = 10_000
+    cvae_hidden: int = 750
+
+    def budgets(self) -> dict:
+        return {k: v for k, v in dataclasses.asdict(self).items() if k != "name"}
+
+
+PROFILES = {
+    "demo": RunProfile("demo", source_size=100_000, diffusion="demo",
+                       diffusion_overrides={"train_steps": 2000, "num_samples": 20_000},
+                       iql_steps=6_000, eval_every=2_000, eval_episodes=5, cvae_steps=1_000, cvae_hidden=256),
+    "cpu": RunProfile("cpu", diffusion="cpu", iql_steps=150_000, eval_every=10_000, eval_episodes=10,
+                      cvae_steps=10_000),
+    "paper": RunProfile("paper", diffusion="paper", iql_steps=1_000_000, eval_every=5_000, eval_episodes=10,
+                        cvae_steps=10_000),
+}
+
+
+def get_run_profile(name: "str | RunProfile", **overrides) -> RunProfile:
+    if isinstance(name, RunProfile):
+        p = name
+    elif name in PROFILES:
+        p = PROFILES[name]
+    else:
+        raise DmcError(f"unknown profile {name!r}; expected one of {', '.join(PROFILES)}")
+    bad = sorted(set(overrides) - {f.name for f in dataclasses.fields(RunProfile)})
+    if bad:
+        raise DmcError(f"unknown profile field(s) {', '.join(bad)}")
+    return dataclasses.replace(p, **overrides)
