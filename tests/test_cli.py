@@ -27,7 +27,7 @@ def test_data_make_random_info_and_determinism(tmp_path, capsys):
 
 def test_data_make_refuses_qualities_without_policies(capsys):
     assert main(["data", "make", "--domain", "hopper-source", "--quality", "medium", "--size", "10"]) == 2
-    assert "behaviour policies" in capsys.readouterr().err
+    assert "no bundled" in capsys.readouterr().err
 
 
 def test_data_check_text_output(tmp_path, capsys):

@@ -1,7 +1,9 @@
-"""``make_dataset``: D4RL-style datasets rolled out with the project's behaviour policies.
+"""``make_dataset``: D4RL-style datasets rolled out with the project's bundled behaviour policies.
 
-Only the ``random`` quality exists so far: the other qualities need the trained SAC behaviour
-policies (medium, expert, the medium-replay checkpoint sequence), which are not bundled yet.
+Source qualities follow D4RL (random / medium / expert 1M, medium-expert = medium + expert 50/50,
+medium-replay = rollouts of the checkpoint sequence from random to medium); target qualities follow
+ODRL/OTDF (5 trajectories; medium-expert = 2 medium + 3 expert). Actions are sampled from the
+stochastic policy, as D4RL did.
 """
 
 from __future__ import annotations
@@ -9,8 +11,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from dmc import __version__
+from dmc.benchmark.policies import load_policy, replay_sequence
 from dmc.benchmark.rollout import random_policy, rollout
-from dmc.data import summarize, write_hdf5
+from dmc.data import concatenate, summarize, write_hdf5
 from dmc.domains import get_domain
 from dmc.errors import DmcError
 from dmc.paths import dmc_home
@@ -19,6 +22,8 @@ QUALITIES = {"r": "random", "m": "medium", "mr": "medium-replay", "me": "medium-
 # D4RL-like sizes for source data; target data is 5 trajectories (ODRL/OTDF).
 SOURCE_SIZES = {"random": 1_000_000, "medium": 1_000_000, "medium-expert": 2_000_000, "expert": 1_000_000}
 TARGET_EPISODES = 5
+REPLAY_SIZES = {"hopper": 400_000, "walker2d": 300_000, "halfcheetah": 200_000, "ant": 300_000}
+NUM_ENVS = 8
 
 
 def quality_name(quality: str) -> str:
@@ -34,25 +39,62 @@ def default_path(domain: str, quality: str, seed: int, size: int | None, episode
     return dmc_home() / "datasets" / f"{domain}-{quality}-{amount}-s{seed}.hdf5"
 
 
+def _policy(domain, which: str):
+    if which == "random":
+        return random_policy(get_domain(domain).action_dim), "random"
+    return load_policy(domain, which), f"{get_domain(domain).name}/{which}"
+
+
+def _collect(domain, which, size, episodes, seed):
+    policy, _ = _policy(domain, which)
+    return rollout(domain, policy, size=size, episodes=episodes, seed=seed, num_envs=1 if episodes else NUM_ENVS)
+
+
+def _split(total: int, parts: int) -> list[int]:
+    return [total // parts + (i < total % parts) for i in range(parts)]
+
+
+def collect(domain: str, quality: str, size: int | None, episodes: int | None, seed: int):
+    """Roll out ``quality`` in ``domain``; returns (transitions, policy ids)."""
+    d = get_domain(domain)
+    if quality in ("random", "medium", "expert"):
+        return _collect(d, quality, size, episodes, seed), [_policy(d, quality)[1]]
+    if quality == "medium-expert":
+        if size is not None:
+            a, b = _split(size, 2)
+            parts = [_collect(d, "medium", a, None, seed), _collect(d, "expert", b, None, seed + 1)]
+        else:
+            n_med = round(episodes * 2 / 5)
+            parts = [_collect(d, "medium", None, n_med, seed), _collect(d, "expert", None, episodes - n_med, seed + 1)]
+        return concatenate(parts), [_policy(d, "medium")[1], _policy(d, "expert")[1]]
+    # medium-replay: equal shares of the checkpoint sequence, in training order
+    seq = replay_sequence(d.name)
+    if not seq:
+        raise DmcError(f"no bundled medium-replay checkpoint sequence for {d.name} (source domains only)")
+    if size is None:
+        shares = [(None, e) for e in _split(episodes, len(seq))]
+    else:
+        shares = [(n, None) for n in _split(size, len(seq))]
+    parts = [_collect(d, w, n, e, seed + i) for i, (w, (n, e)) in enumerate(zip(seq, shares)) if (n or e)]
+    return concatenate(parts), [_policy(d, w)[1] for w in seq]
+
+
 def make_dataset(domain: str, quality: str, size: int | None = None, episodes: int | None = None,
                  seed: int = 0, out: "str | Path | None" = None) -> tuple[Path, dict]:
     """Roll out ``quality``'s policy in ``domain`` and write a D4RL-format HDF5 file atomically."""
     d = get_domain(domain)
     q = quality_name(quality)
-    if q != "random":
-        raise DmcError(f"quality {q!r} needs the bundled SAC behaviour policies, which are not in this "
-                       "version yet; only 'random' can be made")
     if size is not None and episodes is not None:
         raise DmcError("give --size or --episodes, not both")
     if size is None and episodes is None:
         if d.shift == "source":
-            size = SOURCE_SIZES[q]
+            size = REPLAY_SIZES[d.robot.name] if q == "medium-replay" else SOURCE_SIZES[q]
         else:
             episodes = TARGET_EPISODES
     if (size is not None and size <= 0) or (episodes is not None and episodes <= 0):
         raise DmcError("--size and --episodes must be positive")
-    data = rollout(d, random_policy(d.action_dim), size=size, episodes=episodes, seed=seed)
+    data, policies = collect(d.name, q, size, episodes, seed)
     path = Path(out) if out is not None else default_path(d.name, q, seed, size, episodes)
-    meta = {"policy": "random", "domain": d.name, "quality": q, "seed": seed, "dmc_version": __version__}
+    meta = {"policy": ",".join(policies), "domain": d.name, "quality": q, "seed": seed, "dmc_version": __version__}
     write_hdf5(data, path, metadata=meta)
     return path, summarize(data.replace(metadata=meta, origin=str(path)))

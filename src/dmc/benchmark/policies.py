@@ -1,0 +1,133 @@
+"""Bundled behaviour policies: SAC actors as safetensors, one folder and one card per domain.
+
+``src/dmc/benchmark/weights/<domain>/`` holds ``expert.safetensors``, ``medium.safetensors`` and,
+for source domains, ``replay_00.safetensors ...`` (the checkpoints from random to medium that
+medium-replay data is drawn from), plus ``card.json`` (training steps, seed, network, and each kept
+checkpoint's return, mean ± std over 10 episodes). ``export_policies`` picks them from a SAC run.
+
+The actor runs in NumPy when making datasets: a 2-layer MLP on a batch of a few envs is faster
+without a jit dispatch, and its output does not depend on XLA's thread count.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from flax import serialization
+from flax.traverse_util import flatten_dict
+from safetensors.numpy import load_file, save_file
+
+from dmc.domains import get_domain
+from dmc.errors import DmcError
+from dmc.paths import atomic_path, write_text_atomic
+
+WEIGHTS = Path(__file__).parent / "weights"
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+
+
+@dataclass(frozen=True)
+class NumpyActor:
+    """The SAC tanh-Gaussian actor: layers of (W, b); the last outputs [mean, log_std]."""
+
+    layers: tuple[tuple[np.ndarray, np.ndarray], ...]
+    name: str = ""
+
+    def dist(self, obs: np.ndarray):
+        x = np.asarray(obs, np.float32)
+        for i, (w, b) in enumerate(self.layers):
+            x = x @ w + b
+            if i < len(self.layers) - 1:
+                x = np.maximum(x, 0.0)
+        mean, log_std = np.split(x, 2, axis=-1)
+        return mean, np.clip(log_std, LOG_STD_MIN, LOG_STD_MAX)
+
+    def __call__(self, obs: np.ndarray, rng: np.random.Generator, deterministic: bool = False) -> np.ndarray:
+        mean, log_std = self.dist(obs)
+        if deterministic:
+            return np.tanh(mean)
+        return np.tanh(mean + np.exp(log_std) * rng.standard_normal(mean.shape).astype(np.float32))
+
+
+def actor_tensors(params) -> dict[str, np.ndarray]:
+    """Flatten Flax actor params into safetensors names like ``Dense_0.kernel``."""
+    flat = flatten_dict(serialization.to_state_dict(params)["params"], sep=".")
+    return {k: np.asarray(v, np.float32) for k, v in flat.items()}
+
+
+def actor_from_tensors(t: dict[str, np.ndarray], name: str = "") -> NumpyActor:
+    n = len({k.split(".")[0] for k in t})
+    layers = tuple((t[f"Dense_{i}.kernel"], t[f"Dense_{i}.bias"]) for i in range(n))
+    return NumpyActor(layers, name)
+
+
+def load_policy(domain: str, which: str) -> NumpyActor:
+    """A bundled policy: ``which`` is ``expert``, ``medium`` or ``replay_NN``."""
+    d = get_domain(domain)
+    path = WEIGHTS / d.name / f"{which}.safetensors"
+    if not path.exists():
+        have = sorted(p.stem for p in (WEIGHTS / d.name).glob("*.safetensors")) if (WEIGHTS / d.name).is_dir() else []
+        raise DmcError(f"no bundled {which!r} policy for {d.name} ({path}); bundled: {', '.join(have) or 'none'}")
+    return actor_from_tensors(load_file(str(path)), f"{d.name}/{which}")
+
+
+def replay_sequence(domain: str) -> list[str]:
+    d = get_domain(domain)
+    return sorted(p.stem for p in (WEIGHTS / d.name).glob("replay_*.safetensors"))
+
+
+def read_card(domain: str) -> dict:
+    path = WEIGHTS / get_domain(domain).name / "card.json"
+    if not path.exists():
+        raise DmcError(f"no policy card for {domain} ({path})")
+    return json.loads(path.read_text())
+
+
+def pick_checkpoints(curve: list[dict], medium_band=(1 / 3, 1 / 2), replay_count: int = 10) -> dict:
+    """Choose the expert (best evaluation), the medium (closest to 40% of the expert's return,
+    preferring the band [1/3, 1/2]) and an evenly spaced replay sequence up to the medium."""
+    if not curve:
+        raise DmcError("the SAC run has no evaluations yet")
+    best = max(curve, key=lambda r: r["return_mean"])
+    target = 0.4 * best["return_mean"]
+    before = [r for r in curve if r["step"] <= best["step"]]
+    medium = min(before, key=lambda r: abs(r["return_mean"] - target))
+    seq = [r for r in curve if r["step"] <= medium["step"]]
+    idx = np.unique(np.linspace(0, len(seq) - 1, min(replay_count, len(seq))).round().astype(int))
+    lo, hi = medium_band
+    return {"expert": best, "medium": medium, "replay": [seq[i] for i in idx],
+            "medium_in_band": bool(lo * best["return_mean"] <= medium["return_mean"] <= hi * best["return_mean"])}
+
+
+def export_policies(run_dir: "str | Path", domain: str, dest: "str | Path | None" = None,
+                    source_run: str | None = None) -> Path:
+    """Write the chosen snapshots of a SAC run as safetensors and a card."""
+    run_dir = Path(run_dir)
+    d = get_domain(domain)
+    dest = Path(dest) if dest else WEIGHTS / d.name
+    dest.mkdir(parents=True, exist_ok=True)
+    curve = [json.loads(line) for line in (run_dir / "curve.jsonl").read_text().splitlines() if line.strip()]
+    config = json.loads((run_dir / "config.json").read_text())
+    picks = pick_checkpoints(curve)
+    chosen = {"expert": picks["expert"], "medium": picks["medium"]}
+    if d.shift == "source":
+        chosen.update({f"replay_{i:02d}": r for i, r in enumerate(picks["replay"])})
+    for old in dest.glob("*.safetensors"):
+        old.unlink()
+    card = {"domain": d.name, "algorithm": "SAC (dmc.benchmark.sac)", "seed": config["seed"],
+            "network": {"hidden": config["hidden"], "layers": config["layers"], "critic": "twin, LayerNorm"},
+            "batch": config["batch"], "utd": config["utd"], "lr": config["lr"], "warmup": config["warmup"],
+            "training_steps": curve[-1]["step"], "fine_tuned_from": source_run,
+            "evaluation": "deterministic (tanh of the mean), 10 episodes", "medium_in_band": picks["medium_in_band"],
+            "checkpoints": {}}
+    for name, row in chosen.items():
+        raw = (run_dir / "snapshots" / f"step_{row['step']:08d}.msgpack").read_bytes()
+        tensors = actor_tensors(serialization.msgpack_restore(raw))
+        with atomic_path(dest / f"{name}.safetensors") as tmp:
+            save_file(tensors, str(tmp))
+        card["checkpoints"][name] = {"step": row["step"], "return_mean": row["return_mean"],
+                                     "return_std": row["return_std"]}
+    write_text_atomic(dest / "card.json", json.dumps(card, indent=2))
+    return dest

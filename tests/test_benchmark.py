@@ -1,0 +1,87 @@
+"""SAC behaviour-policy training, export to bundled safetensors, and D4RL-style dataset making."""
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from dmc.benchmark import policies
+from dmc.benchmark.make import make_dataset
+from dmc.benchmark.policies import export_policies, load_policy, pick_checkpoints
+from dmc.benchmark.sac import SACConfig, train_sac
+from dmc.errors import DmcError
+
+TINY = SACConfig(hidden=32, batch=64, warmup=300, chunk=200, total_steps=1200, eval_every=400, eval_episodes=2)
+
+
+@pytest.fixture(scope="module")
+def sac_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sac") / "hopper-source"
+    train_sac("hopper-source", out, SACConfig(**{**TINY.__dict__, "total_steps": 800}), quiet=True)
+    train_sac("hopper-source", out, TINY, quiet=True)  # resumes at step 800 and continues to 1200
+    return out
+
+
+def test_sac_resumes_and_logs_a_curve(sac_run):
+    rows = [json.loads(x) for x in (sac_run / "curve.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows] == [400, 800, 1200]
+    assert len(list((sac_run / "snapshots").glob("*.msgpack"))) == 3
+    assert all(np.isfinite(r["critic_loss"]) for r in rows[1:])
+
+
+def test_pick_checkpoints_prefers_the_medium_band():
+    curve = [{"step": s, "return_mean": r, "return_std": 1.0}
+             for s, r in [(1, 10), (2, 500), (3, 1200), (4, 2000), (5, 3000), (6, 2900)]]
+    p = pick_checkpoints(curve, replay_count=3)
+    assert p["expert"]["step"] == 5 and p["medium"]["step"] == 3 and p["medium_in_band"]
+    assert [r["step"] for r in p["replay"]] == [1, 2, 3]
+
+
+@pytest.fixture()
+def weights(sac_run, tmp_path, monkeypatch):
+    monkeypatch.setattr(policies, "WEIGHTS", tmp_path / "weights")
+    for domain in ("hopper-source", "hopper-gravity"):
+        export_policies(sac_run, domain, dest=tmp_path / "weights" / domain)
+    return tmp_path / "weights"
+
+
+def test_export_writes_safetensors_and_a_card(weights):
+    card = json.loads((weights / "hopper-source" / "card.json").read_text())
+    assert card["seed"] == 0 and card["training_steps"] == 1200 and card["network"]["hidden"] == 32
+    assert {"expert", "medium", "replay_00"} <= set(card["checkpoints"])
+    for ck in card["checkpoints"].values():
+        assert {"step", "return_mean", "return_std"} <= set(ck)
+    assert not list((weights / "hopper-gravity").glob("replay_*"))  # replay sequences: source only
+    actor = load_policy("hopper-source", "expert")
+    a = actor(np.zeros((4, 11), np.float32), np.random.default_rng(0))
+    assert a.shape == (4, 3) and np.all(np.abs(a) <= 1)
+    with pytest.raises(DmcError, match="no bundled 'expert' policy for walker2d-source"):
+        load_policy("walker2d-source", "expert")
+
+
+@pytest.mark.parametrize("quality", ["random", "medium", "expert", "medium-expert", "medium-replay"])
+def test_make_every_source_quality(weights, tmp_path, quality):
+    path, s = make_dataset("hopper-source", quality, size=300, seed=1, out=tmp_path / f"{quality}.hdf5")
+    assert s["n"] == 300 and s["obs_dim"] == 11 and s["action_dim"] == 3
+    with h5py.File(path) as f:
+        assert f["observations"].shape == (300, 11) and f["infos/qpos"].shape == (300, 6)
+        assert f["metadata/quality"][()].decode() == quality
+        assert f["metadata/domain"][()].decode() == "hopper-source"
+        assert f["metadata/seed"][()] == 1
+        policy = f["metadata/policy"][()].decode()
+    assert ("random" if quality == "random" else "hopper-source/") in policy
+
+
+def test_target_medium_expert_is_two_medium_and_three_expert_episodes(weights, tmp_path):
+    path, s = make_dataset("hopper-gravity", "medium-expert", seed=0, out=tmp_path / "me.hdf5")
+    assert s["episodes"] + s["partial_episodes"] == 5
+    with h5py.File(path) as f:
+        assert f["metadata/policy"][()].decode() == "hopper-gravity/medium,hopper-gravity/expert"
+
+
+def test_same_seed_same_bytes(weights, tmp_path):
+    a, _ = make_dataset("hopper-source", "medium", size=200, seed=3, out=tmp_path / "a.hdf5")
+    b, _ = make_dataset("hopper-source", "medium", size=200, seed=3, out=tmp_path / "b.hdf5")
+    c, _ = make_dataset("hopper-source", "medium", size=200, seed=4, out=tmp_path / "c.hdf5")
+    assert a.read_bytes() == b.read_bytes() != c.read_bytes()
