@@ -1,8 +1,10 @@
 """Source-sample treatments: how a learner uses each source transition, given its gap score.
 
-A treatment maps the scores of a source batch to TD weights omega (Eq. 10). DmC keeps the source
-samples whose score w is at least the xi-quantile and weights them by w; IQL on source ∪ target
-keeps everything with weight 1. Baselines add their own here, next to these.
+A treatment takes a sampled source batch (a dict with obs, act, rew, nxt, done and the per-sample
+score ``w``) and returns it with TD weights ``omega`` (Eq. 10), and may change its rewards (DARA's
+penalty, SRPO's shaping). DmC keeps the source samples whose score is at least the xi-quantile and
+weights them by the score; IQL on source ∪ target keeps everything with weight 1. Baselines add
+their own kinds here, next to these.
 """
 
 from __future__ import annotations
@@ -24,6 +26,12 @@ class Treatment:
     kind: str = "dmc"
     xi: float = 0.5
     threshold: float | None = None
+
+    def apply(self, src: dict) -> dict:
+        """The batch with ``omega`` set from its scores ``w`` (which it drops)."""
+        src = dict(src)
+        src["omega"] = self.omega(src.pop("w"))
+        return src
 
     def omega(self, w):
         if self.kind == "uniform":

@@ -57,8 +57,7 @@ def make_chunk(update: Callable, treatment: Treatment, cfg: TrainConfig, length:
         state, src_all, tar_all = carry
         key, k_src, k_tar = jax.random.split(state["key"], 3)
         state = {**state, "key": key}
-        src = sample(k_src, src_all, cfg.batch_source)
-        src["omega"] = treatment.omega(src.pop("w"))
+        src = treatment.apply(sample(k_src, src_all, cfg.batch_source))
         tar = sample(k_tar, tar_all, cfg.batch_target)
         state, metrics = update(state, src, tar)
         return (state, src_all, tar_all), metrics
