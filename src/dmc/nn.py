@@ -1,7 +1,8 @@
 """Network building blocks every part shares: an MLP, a residual MLP, a random-Fourier embedding.
 
-All take ``dtype``: the dtype of the matmuls (parameters stay float32). ``jnp.bfloat16`` uses the
-AMX/tensor-core path; float32 is the default everywhere.
+All take ``dtype``: the dtype of the matmuls (parameters stay float32); float32 is the default
+everywhere. ``jnp.bfloat16`` is for backends with fast bf16 matmuls (GPU tensor cores); on XLA:CPU
+it measured slower than float32 even with AMX (BENCHMARKS.md, "Diffusion").
 """
 
 from __future__ import annotations

@@ -1,0 +1,128 @@
+"""Does guidance move samples toward the target domain? The real-task check of dmc.diffusion.
+
+Given a source dataset, a target dataset and the target domain: score the source with the k-NN
+estimator, train the guided diffusion, sample with guidance (w) and without (w = 0), then for the
+source and both sample sets report
+
+* w and rho re-scored on the source's scale (k-th NN distances to the real source and the target,
+  the source's own standardisation and rho_min), and the share above the source's 90th-pct w;
+* the oracle gap in the target simulator (``dmc.gap.oracle.oracle_gap``): lower = closer to target;
+* the one-step error of s' in the source simulator and the reward error (|r − r_sim|): whether the
+  samples are physically plausible transitions of the data they were trained on.
+
+    .venv/bin/python bench/diffusion_gap_report.py --source S.hdf5 --target T.hdf5 \\
+        --domain hopper-gravity --profile cpu --json report.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+
+
+def rescore(source, synth, target, k, stats, rho_min):
+    """rho and w of ``synth`` rows against the real source and the target (no self-exclusion needed)."""
+    from dmc.gap.search import SearchConfig, knn_distances
+
+    mean, std = stats
+    z = lambda t: np.ascontiguousarray((t.sas() - mean) / std, np.float32)
+    q, xs, xt = z(synth), z(source), z(target)
+    cfg = SearchConfig(quiet=True)
+    floor = 1e-6 * float(np.sqrt(np.var(xs, axis=0).sum()) or 1.0)
+    nu_t = np.maximum(knn_distances(q, xt, k, cfg)[0][:, k - 1], floor)
+    nu_s = np.maximum(knn_distances(q, xs, k, cfg)[0][:, k - 1], floor)
+    rho = np.log(nu_t) - np.log(nu_s)  # DmC Eq. 8
+    return rho, 1.0 / (1.0 + np.maximum(rho - rho_min, 0.0))  # DmC's w on the source's scale
+
+
+def plausibility(data, domain, std, rows):
+    """Median normalised one-step error of s' and median |reward error| in ``domain``'s simulator."""
+    from dmc.domains import Simulator
+
+    sim = Simulator(domain)
+    try:
+        nxt, rew, _ = sim.one_step(data.observations[rows], data.actions[rows])
+    finally:
+        sim.close()
+    err = np.linalg.norm((nxt - data.next_observations[rows]) / std, axis=1)
+    return float(np.median(err)), float(np.median(np.abs(rew - data.rewards[rows])))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--source", required=True)
+    ap.add_argument("--target", required=True)
+    ap.add_argument("--domain", required=True, help="the target domain, e.g. hopper-gravity")
+    ap.add_argument("--profile", default="demo")
+    ap.add_argument("--set", action="append", metavar="FIELD=VALUE", help="profile override (repeatable)")
+    ap.add_argument("--samples", type=int, default=20_000, help="samples per guidance setting")
+    ap.add_argument("--guidance", type=float, default=None, help="default: the profile's (1.2)")
+    ap.add_argument("--k", type=int, default=5)
+    ap.add_argument("--eval", type=int, default=2000, help="rows per set simulated for the physics checks")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--quiet", action="store_true")
+    ap.add_argument("--json", help="write the report here too")
+    args = ap.parse_args(argv)
+
+    from dmc.data import load
+    from dmc.diffusion import fit, generate, get_profile
+    from dmc.diffusion.profiles import parse_overrides
+    from dmc.domains import get_domain
+    from dmc.gap import knn_scores  # imported late: dmc.gap is a separate stage
+    from dmc.gap.knn import source_standardizer
+    from dmc.gap.oracle import oracle_gap
+
+    d = get_domain(args.domain)
+    source, target = load(args.source, domain=d), load(args.target, domain=d)
+    t0 = time.time()
+    res = knn_scores(source, target, k=args.k, quiet=args.quiet)
+    scores, rho_min = res.scores, float(res.rho.min())
+    stats = source_standardizer(source.sas())
+    profile = get_profile(args.profile, **parse_overrides(args.set))
+    model = fit(source, scores, profile, seed=args.seed, quiet=args.quiet)
+    t_fit = time.time() - t0
+    w = profile.guidance if args.guidance is None else args.guidance
+    sets = {"source": (source, scores, res.rho)}
+    for name, g in (("guided", w), ("unguided", 0.0)):
+        synth, _ = generate(model, scores, n=args.samples, guidance=g, seed=args.seed, quiet=args.quiet)
+        rho, ws = rescore(source, synth, target, args.k, stats, rho_min)
+        sets[name] = (synth, ws, rho)
+
+    std = source.next_observations.std(0)
+    std = np.where(std > 1e-8, std, 1.0)
+    w90 = float(np.percentile(scores, 90))
+    rng = np.random.default_rng(args.seed)
+    report = {"source": args.source, "target": args.target, "domain": d.name, "profile": profile.name,
+              "guidance": w, "samples": args.samples, "fit_seconds": round(t_fit, 1), "sets": {}}
+    for name, (data, ws, rho) in sets.items():
+        rows = np.sort(rng.choice(len(data), min(args.eval, len(data)), replace=False))
+        gap = oracle_gap(data.select(rows), d)
+        src_err, rew_err = plausibility(data, d.source, std, rows)
+        report["sets"][name] = {
+            "n": len(data), "w_mean": float(np.mean(ws)), "rho_mean": float(np.mean(rho)),
+            "share_w_above_source_p90": float(np.mean(ws >= w90)),
+            "oracle_gap_median": float(np.nanmedian(gap)), "oracle_gap_mean": float(np.nanmean(gap)),
+            "source_one_step_error_median": src_err, "reward_error_median": rew_err,
+            "terminal_rate": float(data.terminals.mean()),
+        }
+    print(f"{d.name}: {args.source} (n={len(source)}) vs {args.target} (n={len(target)}); profile {profile.name}, "
+          f"w={w:g}, fit {t_fit:.0f}s")
+    print("| set | w mean | rho mean | share w ≥ src p90 | oracle gap (median) | source 1-step err | reward err | terminals |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, r in report["sets"].items():
+        print(f"| {name} | {r['w_mean']:.3f} | {r['rho_mean']:.3f} | {r['share_w_above_source_p90']:.3f} "
+              f"| {r['oracle_gap_median']:.3f} | {r['source_one_step_error_median']:.3f} "
+              f"| {r['reward_error_median']:.3f} | {r['terminal_rate']:.3f} |")
+    if args.json:
+        from dmc.paths import write_text_atomic
+
+        write_text_atomic(args.json, json.dumps(report, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

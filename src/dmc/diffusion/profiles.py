@@ -1,0 +1,108 @@
+"""Diffusion budgets: ``demo`` (minutes on 2 CPU cores), ``cpu`` (one task's share of ≤ 30 min), ``paper``.
+
+A profile is a frozen dataclass; ``get_profile(name, **overrides)`` returns a copy with fields changed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from dmc.errors import DmcError
+
+
+@dataclass(frozen=True)
+class Profile:
+    name: str
+    # network (SynthER's residual MLP)
+    width: int = 256
+    blocks: int = 6
+    dim_t: int = 128
+    fourier_dim: int = 16
+    layer_norm: bool = False
+    matmul_dtype: str = "float32"  # or "bfloat16" (AMX / tensor cores); parameters stay float32
+    # training
+    train_steps: int = 3000
+    batch_size: int = 256
+    lr: float = 3e-4
+    weight_decay: float = 0.0  # SynthER's value; AdamW decays kernels only
+    adam_b2: float = 0.99  # SynthER's betas (0.9, 0.99)
+    grad_clip: float = 1.0
+    ema_decay: float = 0.999
+    cond_drop: float = 0.25  # p(m = ∅), DmC Eq. 9
+    steps_per_call: int = 250  # training steps fused into one jitted lax.scan
+    checkpoint_every: int = 5000  # rounded up to a multiple of steps_per_call
+    # sampling (EDM Algorithm 2)
+    sample_steps: int = 16
+    S_churn: float = 0.0
+    S_min: float = 0.0
+    S_max: float = float("inf")
+    S_noise: float = 1.0
+    sample_batch: int = 8192
+    num_samples: int | None = 50_000  # None: max(N_source, 1M), the paper's rule
+    guidance: float = 1.2  # w of Eq. 5 (the official code's value; the paper does not state it)
+    kappa: float = 90.0  # y = χ-th percentile of the source scores, χ ~ U[κ, 100]
+
+    def train_key(self) -> dict:
+        """The fields a trained model depends on (a checkpoint is reused only if these match)."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if k in TRAIN_FIELDS}
+
+    def samples_for(self, n_source: int) -> int:
+        return max(n_source, 1_000_000) if self.num_samples is None else int(self.num_samples)
+
+
+TRAIN_FIELDS = ("width", "blocks", "dim_t", "fourier_dim", "layer_norm", "matmul_dtype", "train_steps", "batch_size",
+                "lr", "weight_decay", "adam_b2", "grad_clip", "ema_decay", "cond_drop", "steps_per_call")
+
+PROFILES = {
+    "demo": Profile("demo", width=256, train_steps=3000, batch_size=256, sample_steps=16, num_samples=50_000),
+    "cpu": Profile("cpu", width=512, train_steps=30_000, batch_size=256, sample_steps=32, num_samples=200_000,
+                   checkpoint_every=5000),
+    # SynthER's / the official code's budget, Heun-128 with SynthER's churn settings
+    "paper": Profile("paper", width=2048, train_steps=100_000, batch_size=1024, sample_steps=128,
+                     S_churn=80.0, S_min=0.05, S_max=50.0, S_noise=1.003, num_samples=None,
+                     sample_batch=100_000, steps_per_call=1000, checkpoint_every=10_000),
+}
+
+
+def get_profile(profile: "str | Profile" = "demo", **overrides) -> Profile:
+    """A profile by name (or as given), with keyword overrides of its fields."""
+    if isinstance(profile, Profile):
+        p = profile
+    else:
+        if profile not in PROFILES:
+            raise DmcError(f"unknown diffusion profile {profile!r}; expected one of {', '.join(PROFILES)}")
+        p = PROFILES[profile]
+    fields = {f.name for f in dataclasses.fields(Profile)}
+    bad = sorted(set(overrides) - fields)
+    if bad:
+        raise DmcError(f"unknown diffusion profile field(s) {', '.join(bad)}")
+    if "matmul_dtype" in overrides and overrides["matmul_dtype"] not in ("float32", "bfloat16"):
+        raise DmcError(f"matmul_dtype must be float32 or bfloat16, got {overrides['matmul_dtype']!r}")
+    return dataclasses.replace(p, **overrides) if overrides else p
+
+
+def parse_overrides(items: list[str] | None) -> dict:
+    """``["width=64", "matmul_dtype=bfloat16"]`` -> typed keyword overrides (for ``--set``)."""
+    types = {f.name: type(getattr(PROFILES["demo"], f.name)) for f in dataclasses.fields(Profile)}
+    types["num_samples"] = int
+    out = {}
+    for item in items or []:
+        key, sep, val = item.partition("=")
+        key = key.strip().replace("-", "_")
+        if not sep or key not in types or key == "name":
+            raise DmcError(f"--set {item!r}: expected FIELD=VALUE with FIELD one of "
+                           f"{', '.join(k for k in types if k != 'name')}")
+        typ = types[key]
+        try:
+            if typ is bool:
+                if val.lower() not in ("1", "0", "true", "false", "yes", "no"):
+                    raise ValueError(val)
+                out[key] = val.lower() in ("1", "true", "yes")
+            elif key == "num_samples" and val.lower() == "none":
+                out[key] = None
+            else:
+                out[key] = typ(float(val)) if typ is int else typ(val)
+        except ValueError:
+            raise DmcError(f"--set {item!r}: {val!r} is not a valid {typ.__name__}") from None
+    return out
