@@ -4,6 +4,10 @@ BCQ/SPOT-style: encoder q(z|s,a), decoder a = tanh(D(s, z)), latent 2|A|, hidden
 log p(a|s) >= E_q[-||a - D(s,z)||^2] - beta * KL(q || N(0, I)) (SPOT's estimate, beta 0.5, up to a
 constant), is the log-likelihood the policy regulariser maximises. The official DmC code creates
 this model but never trains it; here it is pre-trained on the target data before policy learning.
+
+The same module is a generic conditional VAE p(x | c): ``CVAE(x_dim, squash=False)`` with the
+condition c in the ``obs`` argument and x in the ``act`` argument models, e.g., s' given (s, a)
+(BOSA's target-dynamics model, ``dmc.gap.dynamics``).
 """
 
 from __future__ import annotations
@@ -29,8 +33,11 @@ class CVAEConfig:
 
 
 class CVAE(nn.Module):
+    """q(z | c, x), x = D(c, z). ``action_dim`` is the width of x; ``squash`` bounds x with tanh."""
+
     action_dim: int
     hidden: int = 750
+    squash: bool = True
 
     def setup(self):
         latent = 2 * self.action_dim
@@ -42,7 +49,8 @@ class CVAE(nn.Module):
         return mean, jnp.clip(log_std, -4.0, 15.0)
 
     def decode(self, obs, z):
-        return jnp.tanh(self.decoder(jnp.concatenate([obs, z], -1)))
+        x = self.decoder(jnp.concatenate([obs, z], -1))
+        return jnp.tanh(x) if self.squash else x
 
     def __call__(self, obs, act, key):
         mean, log_std = self.encode(obs, act)

@@ -1,42 +1,95 @@
 """Source-sample treatments: how a learner uses each source transition, given its gap score.
 
 A treatment takes a sampled source batch (a dict with obs, act, rew, nxt, done and the per-sample
-score ``w``) and returns it with TD weights ``omega`` (Eq. 10), and may change its rewards (DARA's
-penalty, SRPO's shaping). DmC keeps the source samples whose score is at least the xi-quantile and
-weights them by the score; IQL on source ∪ target keeps everything with weight 1. Baselines add
-their own kinds here, next to these.
+score ``w`` from the algorithm's gap estimator) and returns it with TD weights ``omega`` (Eq. 10),
+and may change its rewards. Every algorithm's treatment is here, one branch each:
+
+  kind         w is                                   omega / reward
+  uniform      (unused)                               omega = 1                              (IQL)
+  dmc          k-NN score in (0, 1]                   omega = w 1(w >= w_xi)                 (Eq. 10)
+  dmc-filter   k-NN score in (0, 1]                   omega = 1(w >= w_xi)                   (appendix, w/o weighting q)
+  dara         penalty Delta_r (high = source-like)   omega = 1, r <- r - alpha clip(Delta_r, +-clip)   (DARA)
+  igdf         contrastive score h in (0, 1)          omega = alpha h 1(h in the top 1-xi of the batch) (IGDF)
+  otdf         OT deviation d <= 0                    d^ = (d - max d) / (max d - min d) in the batch,
+                                                      omega = exp(d^) 1(d in the top 1-xi of the batch) (OTDF)
+  bosa         target-dynamics log-lik (relative)     omega = 1(w > threshold), threshold log(0.01)     (BOSA)
+
+SRPO's reward shaping needs a discriminator trained during learning, so it lives in its learner
+(``dmc.agents.srpo``) with ``uniform`` here; BOSA's value penalty lives in ``dmc.agents.bosa``.
+Everything here is jnp with static shapes, so it runs inside the jitted, scanned training step.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import jax.numpy as jnp
 
+KINDS = ("uniform", "dmc", "dmc-filter", "dara", "igdf", "otdf", "bosa")
+BOSA_THRESHOLD = math.log(0.01)
+
+
+def keep_top(w, frac: float):
+    """1 for the int(B * frac) highest entries of w (ties at the cut kept), else 0 (torch.topk's choice)."""
+    n = w.shape[0]
+    k = max(1, int(n * frac))
+    cut = jnp.sort(w)[n - k]
+    return (w >= cut).astype(w.dtype)
+
 
 @dataclass(frozen=True)
 class Treatment:
-    """``kind`` "dmc": omega = w 1(w >= w_xi) (Eq. 10); "uniform": omega = 1.
+    """A source-sample treatment (see the module docstring for each ``kind``).
 
-    ``xi`` is the fraction of each batch that is filtered out (xi = 50%: keep the top half). With
-    ``threshold`` set, w_xi is that fixed value (a global quantile over the whole source set)
-    instead of the per-batch quantile the official code uses.
+    ``xi`` is the fraction of each batch that is filtered out (dmc: 50%, keep the top half; igdf:
+    25%, keep 75%; otdf: 20%, keep 80%). With ``threshold`` set, dmc's w_xi is that fixed value
+    (a global quantile over the whole source set) instead of the per-batch quantile the official
+    code uses; for bosa it is eps'. ``alpha`` is DARA's penalty coefficient or IGDF's importance
+    coefficient; ``clip`` bounds DARA's penalty.
     """
 
     kind: str = "dmc"
     xi: float = 0.5
     threshold: float | None = None
+    alpha: float = 1.0
+    clip: float = 10.0
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ValueError(f"unknown treatment {self.kind!r}; expected one of {', '.join(KINDS)}")
 
     def apply(self, src: dict) -> dict:
-        """The batch with ``omega`` set from its scores ``w`` (which it drops)."""
+        """The batch with ``omega`` set from its scores ``w`` (which it drops), rewards changed where the kind says."""
         src = dict(src)
-        src["omega"] = self.omega(src.pop("w"))
+        w = src.pop("w")
+        src["omega"] = self.omega(w)
+        if self.kind == "dara":
+            src["rew"] = self.reward(src["rew"], w)
         return src
 
+    def reward(self, rew, w):
+        """The source rewards the learner sees (only DARA changes them)."""
+        if self.kind == "dara":
+            return rew - self.alpha * jnp.clip(w, -self.clip, self.clip)  # r_hat = r - alpha Delta_r (DARA)
+        return rew
+
     def omega(self, w):
-        if self.kind == "uniform":
+        kind = self.kind
+        if kind in ("uniform", "dara"):
             return jnp.ones_like(w)
-        if self.kind == "dmc":
+        if kind in ("dmc", "dmc-filter"):
             cut = self.threshold if self.threshold is not None else jnp.quantile(w, self.xi)
-            return w * (w >= cut).astype(w.dtype)  # omega(s, a, s') = w_k 1(w_k >= w_{k,xi%}), Eq. 10
-        raise ValueError(f"unknown treatment {self.kind!r}; expected 'dmc' or 'uniform'")
+            keep = (w >= cut).astype(w.dtype)
+            # omega(s, a, s') = w_k 1(w_k >= w_{k,xi%}) (Eq. 10); without weighting: 1(w_k >= w_{k,xi%})
+            return w * keep if kind == "dmc" else keep
+        if kind == "igdf":
+            return self.alpha * w * keep_top(w, 1.0 - self.xi)  # alpha h 1(h > h_xi%) (IGDF's L_Q)
+        if kind == "otdf":
+            lo, hi = w.min(), w.max()
+            d_hat = (w - hi) / jnp.maximum(hi - lo, 1e-8)  # per-batch min-max to [-1, 0], as OTDF's code
+            return jnp.exp(d_hat) * keep_top(w, 1.0 - self.xi)
+        if kind == "bosa":
+            eps = BOSA_THRESHOLD if self.threshold is None else self.threshold
+            return (w > eps).astype(w.dtype)  # 1(P_hat_tar(s'|s,a) > eps') (BOSA's L_mix)
+        raise AssertionError(kind)

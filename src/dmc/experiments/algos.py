@@ -1,6 +1,9 @@
-"""Algorithms as (gap estimator, diffusion or not, source-sample treatment, policy prior).
+"""Algorithms as (gap estimator, diffusion or not, source-sample treatment, learner, policy prior).
 
-Every algorithm runs the same pipeline and the same learner; only these fields differ.
+Every algorithm runs the same pipeline, the same loop, data, evaluation and reporting; only these
+fields differ. The baselines are the paper's (IQL, DARA, BOSA, SRPO, IGDF, OTDF; hyperparameters
+from its Table tab:hyper), the ablations DmC's (Sec. 6.2 and the appendix). docs/baselines.md says
+how each follows the paper and the official code.
 """
 
 from __future__ import annotations
@@ -14,26 +17,64 @@ from dmc.errors import DmcError
 @dataclass(frozen=True)
 class Algo:
     name: str
-    estimator: str | None  # "knn" | "knn-conditional" | None (no scores: every source sample has w = 1)
-    diffusion: bool  # upsample the source with guided diffusion (stage 2)
+    estimator: str | None  # a dmc.gap.estimators name, or None (no scores: every source sample has w = 1)
+    diffusion: bool  # upsample with guided diffusion (stage 2)
     treatment: Treatment
-    cvae_lambda: float  # lambda of Eq. 11; 0 disables the target-behaviour prior
+    cvae_lambda: float  # lambda of Eq. 11 (lambda_pi for BOSA); 0 disables the behaviour prior
     guidance: float | None = None  # None: the diffusion profile's default (1.2); 0: unconditional
     description: str = ""
+    learner: str = "iql"  # "iql" | "srpo" | "bosa" (dmc.agents.learners)
+    diffusion_data: str = "source"  # what the diffusion model learns and upsamples: "source" | "target"
+    cvae_lambda_kinematic: float | None = None  # a different lambda under the kinematic shift (OTDF)
+    prior_data: str = "target"  # the behaviour CVAE models "target" (Eq. 11) or "mix" = source ∪ target (BOSA)
 
+    def lambda_for(self, shift: str) -> float:
+        """The policy-prior coefficient for a task with this shift."""
+        if shift == "kinematic" and self.cvae_lambda_kinematic is not None:
+            return self.cvae_lambda_kinematic
+        return self.cvae_lambda
+
+
+_DMC = Treatment("dmc", xi=0.5)
 
 ALGOS = {
-    "dmc": Algo("dmc", "knn", True, Treatment("dmc", xi=0.5), 0.1,
+    # DmC and the paper's baselines
+    "dmc": Algo("dmc", "knn", True, _DMC, 0.1,
                 description="DmC: k-NN scores, guided diffusion, weighted+filtered source TD, CVAE prior"),
     "iql": Algo("iql", None, False, Treatment("uniform"), 0.0,
                 description="IQL on source ∪ target (the paper's IQL row)"),
-    "dmc-k": Algo("dmc-k", "knn", False, Treatment("dmc", xi=0.5), 0.1,
-                  description="DmC with the k-NN score only, no diffusion"),
+    "dara": Algo("dara", "classifier", False, Treatment("dara", alpha=0.1, clip=10.0), 0.0,
+                 description="DARA: domain-classifier reward penalty r - 0.1 clip(Delta_r, ±10), IQL"),
+    "bosa": Algo("bosa", "dynamics", False, Treatment("bosa"), 0.1, learner="bosa", prior_data="mix",
+                 description="BOSA: TD only where the target-dynamics CVAE ensemble supports s', value penalty "
+                             "0.1 E_src[Q], SPOT-style supported policy (lambda_pi 0.1)"),
+    "srpo": Algo("srpo", None, False, Treatment("uniform"), 0.0, learner="srpo",
+                 description="SRPO: source rewards + 0.1 D(s)/(1-D(s)), D trained on top-50%-V states, IQL"),
+    "igdf": Algo("igdf", "contrastive", False, Treatment("igdf", xi=0.25, alpha=1.0), 0.0,
+                 description="IGDF: contrastive score h, keep the top 75% of each source batch, TD weight 1.0 h"),
+    "otdf": Algo("otdf", "transport", False, Treatment("otdf", xi=0.2), 0.5, cvae_lambda_kinematic=0.1,
+                 description="OTDF: OT deviation d (cosine Sinkhorn), keep the top 80%, TD weight exp(d), "
+                             "CVAE prior 0.5 (gravity) / 0.1 (kinematic)"),
+    # DmC's ablations
+    "dmc-k": Algo("dmc-k", "knn", False, _DMC, 0.1,
+                  description="DmC with the k-NN score only, no diffusion (the paper's DmC-K and 'w/o diffusion')"),
+    "dmc-upsample-target": Algo("dmc-upsample-target", "knn", True, _DMC, 0.1, guidance=0.0, diffusion_data="target",
+                                description="DmC-K plus an (unconditional) diffusion model trained on the target "
+                                            "data; its samples join the target set ('upsample target')"),
+    "dmc-no-guidance": Algo("dmc-no-guidance", "knn", True, _DMC, 0.1, guidance=0.0,
+                            description="DmC with unconditional diffusion samples of the source ('w/o guidance')"),
+    "dmc-classifier": Algo("dmc-classifier", "classifier-score", True, _DMC, 0.1,
+                           description="DmC with DARA's classifier penalty mapped to (0, 1] instead of the k-NN score"),
+    "dmc-no-q-weight": Algo("dmc-no-q-weight", "knn", True, Treatment("dmc-filter", xi=0.5), 0.1,
+                            description="DmC filtering the source TD without weighting it, omega = 1(w >= w_xi)"),
 }
+
+ALIASES = {"dmc-no-diffusion": "dmc-k"}
 
 
 def get_algo(name: str) -> Algo:
     try:
-        return ALGOS[name]
+        return ALGOS[ALIASES.get(name, name)]
     except KeyError:
-        raise DmcError(f"unknown algorithm {name!r}; expected one of {', '.join(ALGOS)}") from None
+        known = ", ".join([*ALGOS, *ALIASES])
+        raise DmcError(f"unknown algorithm {name!r}; expected one of {known}") from None

@@ -20,7 +20,7 @@ import numpy as np
 from flax import serialization
 
 from dmc import __version__
-from dmc.agents import CVAE, CVAEConfig, IQLConfig, init_iql, make_update, train_cvae
+from dmc.agents import CVAE, CVAEConfig, make_learner, train_cvae
 from dmc.data import Transitions, concatenate, load, write_hdf5
 from dmc.experiments.algos import Algo, get_algo
 from dmc.experiments.cache import cached_stage
@@ -47,22 +47,24 @@ def dataset_path(domain: str, quality: str, profile: RunProfile, seed: int, role
     return path
 
 
-def compute_scores(algo: Algo, source: Transitions, target: Transitions, profile: RunProfile) -> np.ndarray:
-    from dmc.gap import knn_scores
+def compute_scores(algo: Algo, source: Transitions, target: Transitions, profile: RunProfile,
+                   seed: int = 0) -> np.ndarray:
+    from dmc.gap.estimators import estimate
 
-    res = knn_scores(source, target, k=profile.knn_k, estimator=algo.estimator, exact=profile.knn_exact)
-    return np.asarray(res.scores, np.float32)
+    return estimate(algo.estimator, source, target, profile, seed).values
 
 
-def _stage_scores(algo, source, target, hashes, profile, quiet) -> tuple[np.ndarray, str]:
+def _stage_scores(algo, source, target, hashes, profile, quiet, seed=0) -> tuple[np.ndarray, str]:
+    from dmc.gap.estimators import estimator_config
+
     if algo.estimator is None:
         return np.ones(len(source), np.float32), "ones"
-    config = {"estimator": algo.estimator, "k": profile.knn_k, "exact": profile.knn_exact}
+    config = estimator_config(algo.estimator, profile, seed)
 
     def compute(folder: Path) -> dict:
-        w = compute_scores(algo, source, target, profile)
-        with atomic_path(folder / "scores.npy") as tmp:
-            np.save(tmp, w)
+        w = compute_scores(algo, source, target, profile, seed)
+        with atomic_path(folder / "scores.npy") as tmp, open(tmp, "wb") as f:
+            np.save(f, w)  # a file object: np.save(path) would append ".npy" to the temp name
         return {"n": len(w), "mean": float(w.mean())}
 
     folder, _, hit = cached_stage("scores", config, {"source": hashes["source"], "target": hashes["target"]}, compute)
@@ -70,22 +72,26 @@ def _stage_scores(algo, source, target, hashes, profile, quiet) -> tuple[np.ndar
     return np.load(folder / "scores.npy", allow_pickle=False), file_sha256(folder / "scores.npy")
 
 
-def _stage_diffusion(algo, source, scores, hashes, profile, seed, quiet) -> tuple[Transitions, np.ndarray]:
+def _stage_diffusion(algo, source, scores, hashes, profile, seed, quiet,
+                     data: str = "source") -> tuple[Transitions, np.ndarray]:
+    """Train on and sample ``source`` (the source data, or the target data when ``data`` is "target")."""
     from dmc.diffusion import train_and_generate
 
     config = {"profile": profile.diffusion, "overrides": profile.diffusion_overrides, "seed": seed,
               "guidance": algo.guidance}
+    if data != "source":
+        config["data"] = data
 
     def compute(folder: Path) -> dict:
         synth, y = train_and_generate(source, scores, profile.diffusion, seed=seed, guidance=algo.guidance,
                                       checkpoint=folder / "model.msgpack", quiet=quiet,
                                       **profile.diffusion_overrides)
         write_hdf5(synth, folder / "synthetic.hdf5")
-        with atomic_path(folder / "synthetic_scores.npy") as tmp:
-            np.save(tmp, np.asarray(y, np.float32))
+        with atomic_path(folder / "synthetic_scores.npy") as tmp, open(tmp, "wb") as f:
+            np.save(f, np.asarray(y, np.float32))
         return {"n": len(synth)}
 
-    inputs = {"source": hashes["source"], "scores": hashes["scores"]}
+    inputs = {"source": hashes["source"], "scores": hashes["scores"]} if data == "source" else {data: hashes[data]}
     folder, _, hit = cached_stage("diffusion", config, inputs, compute)
     _say(quiet, f"[diffusion] {'cached' if hit else 'trained'}: {folder}")
     return load(folder / "synthetic.hdf5"), np.load(folder / "synthetic_scores.npy", allow_pickle=False)
@@ -130,11 +136,16 @@ def run(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cp
     _say(quiet, f"[datasets] source {src_path} ({len(src)}), target {tar_path} ({len(tar)})")
 
     t0 = time.time()
-    scores, hashes["scores"] = _stage_scores(a, src, tar, hashes, p, quiet)
+    scores, hashes["scores"] = _stage_scores(a, src, tar, hashes, p, quiet, seed)
     seconds["scores"] = time.time() - t0
 
-    train_src, train_scores = src, scores
-    if a.diffusion:
+    train_src, train_scores, train_tar = src, scores, tar
+    if a.diffusion and a.diffusion_data == "target":  # the 'upsample target' ablation
+        t0 = time.time()
+        synth, _ = _stage_diffusion(a, tar, np.ones(len(tar), np.float32), hashes, p, seed, quiet, data="target")
+        train_tar = concatenate([tar.replace(qpos=None, qvel=None), synth])
+        seconds["diffusion"] = time.time() - t0
+    elif a.diffusion:
         t0 = time.time()
         synth, synth_scores = _stage_diffusion(a, src, scores, hashes, p, seed, quiet)
         train_src = concatenate([src.replace(qpos=None, qvel=None), synth])
@@ -143,21 +154,29 @@ def run(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cp
 
     t0 = time.time()
     cvae_model, cvae_params = (None, None)
-    if a.cvae_lambda > 0:
-        cvae_model, cvae_params = _stage_prior(tar, hashes, p, seed, quiet)
+    lam = a.lambda_for(t.shift)
+    if lam > 0:
+        if a.prior_data == "mix":  # BOSA's behaviour model of source ∪ target
+            mix = concatenate([src.replace(qpos=None, qvel=None), tar.replace(qpos=None, qvel=None)])
+            cvae_model, cvae_params = _stage_prior(mix, {"target": f"{hashes['source']}+{hashes['target']}"},
+                                                   p, seed, quiet)
+        else:
+            cvae_model, cvae_params = _stage_prior(tar, hashes, p, seed, quiet)
     seconds["prior"] = time.time() - t0
 
     t0 = time.time()
-    cfg = IQLConfig(hidden=p.hidden, steps=p.iql_steps, cvae_lambda=a.cvae_lambda)
-    state = init_iql(jax.random.PRNGKey(seed), src.obs_dim, src.action_dim, cfg)
-    update = make_update(cfg, cvae_model, cvae_params)
+    state, update = make_learner(a.learner, jax.random.PRNGKey(seed), src.obs_dim, src.action_dim, hidden=p.hidden,
+                                 steps=p.iql_steps, cvae_lambda=lam, cvae_model=cvae_model, cvae_params=cvae_params)
     tcfg = TrainConfig(steps=p.iql_steps, eval_every=p.eval_every, eval_episodes=p.eval_episodes, seed=seed)
-    _say(quiet, f"[train] {a.name}: {p.iql_steps} steps, evaluation every {p.eval_every} in {t.target_domain}")
-    res = train_offline(state, update, train_src, train_scores, tar, t.target_domain, a.treatment, tcfg, out, quiet)
+    _say(quiet, f"[train] {a.name} ({a.learner}): {p.iql_steps} steps, evaluation every {p.eval_every} "
+                f"in {t.target_domain}")
+    res = train_offline(state, update, train_src, train_scores, train_tar, t.target_domain, a.treatment, tcfg, out,
+                        quiet)
     seconds["train"] = time.time() - t0
 
     record = {
-        "task": t.name, "algo": a.name, "seed": seed, "profile": p.name, "budgets": p.budgets(),
+        "task": t.name, "algo": a.name, "learner": a.learner, "cvae_lambda": lam, "seed": seed, "profile": p.name,
+        "budgets": p.budgets(),
         "normalized_score": res["normalized_score"],
         "curve": [{"step": r["step"], "normalized": r["normalized"], "return_mean": r["return_mean"]}
                   for r in res["curve"]],

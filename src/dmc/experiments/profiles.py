@@ -24,6 +24,16 @@ class RunProfile:
     hidden: tuple[int, ...] = (256, 256)
     cvae_steps: int = 10_000
     cvae_hidden: int = 750
+    # the baselines' learned gap estimators (dmc.gap.estimators)
+    estimator_hidden: tuple[int, ...] = (256, 256)  # DARA classifiers, IGDF encoders
+    classifier_steps: int = 100_000  # DARA's two domain classifiers
+    classifier_noise: float = 1.0  # std of the input noise while training them
+    contrastive_steps: int = 7_000  # IGDF's encoder
+    contrastive_dim: int = 64
+    ot_chunk: int = 10_000  # OTDF: source rows per Sinkhorn problem
+    dynamics_ensemble: int = 5  # BOSA's CVAE target-dynamics ensemble
+    dynamics_steps: int = 10_000
+    dynamics_hidden: int = 256
 
     def budgets(self) -> dict:
         return {k: v for k, v in dataclasses.asdict(self).items() if k != "name"}
@@ -32,9 +42,11 @@ class RunProfile:
 PROFILES = {
     "demo": RunProfile("demo", source_size=100_000, diffusion="demo",
                        diffusion_overrides={"train_steps": 2000, "num_samples": 20_000},
-                       iql_steps=6_000, eval_every=2_000, eval_episodes=5, cvae_steps=1_000, cvae_hidden=256),
+                       iql_steps=6_000, eval_every=2_000, eval_episodes=5, cvae_steps=1_000, cvae_hidden=256,
+                       classifier_steps=2_000, contrastive_steps=1_000, ot_chunk=5_000, dynamics_ensemble=3,
+                       dynamics_steps=1_000),
     "cpu": RunProfile("cpu", diffusion="cpu", iql_steps=150_000, eval_every=10_000, eval_episodes=10,
-                      cvae_steps=10_000),
+                      cvae_steps=10_000, classifier_steps=20_000, dynamics_steps=5_000),
     "paper": RunProfile("paper", diffusion="paper", iql_steps=1_000_000, eval_every=5_000, eval_episodes=10,
                         cvae_steps=10_000),
 }

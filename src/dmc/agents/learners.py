@@ -1,0 +1,45 @@
+"""The learners by name: ``make_learner(name, ...) -> (initial state, update)`` for the shared loop.
+
+  iql   IQL with per-sample source TD weights and the optional target-behaviour prior (Eqs. 10-11):
+        DmC, its ablations, IQL, DARA, IGDF, OTDF
+  srpo  IQL plus SRPO's discriminator-shaped source rewards (``dmc.agents.srpo``)
+  bosa  BOSA's supported value and policy optimisation (``dmc.agents.bosa``)
+
+Every update is ``update(state, src, tar) -> (state, metrics)`` and every state has "actor", "key"
+and "step", which is all ``dmc.train.train_offline`` and the evaluation need.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import jax
+
+from dmc.agents.bosa import BOSAConfig, init_bosa, make_bosa_update
+from dmc.agents.iql import IQLConfig, init_iql, make_update
+from dmc.agents.srpo import SRPOConfig, init_srpo, make_srpo_update
+
+LEARNERS = ("iql", "srpo", "bosa")
+
+
+def make_learner(name: str, key, obs_dim: int, action_dim: int, hidden: tuple[int, ...] = (256, 256),
+                 steps: int = 1_000_000, cvae_lambda: float = 0.1, cvae_model=None, cvae_params=None
+                 ) -> tuple[dict, Callable]:
+    """The initial state and the pure update of learner ``name``.
+
+    ``cvae_lambda`` is Eq. 11's lambda for IQL/SRPO and lambda_pi for BOSA; ``steps`` sets IQL's
+    actor schedule.
+    """
+    if name in ("iql", "srpo"):
+        cfg = IQLConfig(hidden=hidden, steps=steps, cvae_lambda=cvae_lambda)
+        k_iql, k_disc = jax.random.split(key)
+        state = init_iql(key if name == "iql" else k_iql, obs_dim, action_dim, cfg)
+        update = make_update(cfg, cvae_model, cvae_params)
+        if name == "srpo":
+            scfg = SRPOConfig(hidden=hidden)
+            state, update = init_srpo(k_disc, obs_dim, state, scfg), make_srpo_update(update, scfg)
+        return state, update
+    if name == "bosa":
+        cfg = BOSAConfig(hidden=hidden, policy_lambda=cvae_lambda)
+        return init_bosa(key, obs_dim, action_dim, cfg), make_bosa_update(cfg, cvae_model, cvae_params)
+    raise ValueError(f"unknown learner {name!r}; expected one of {', '.join(LEARNERS)}")

@@ -1,0 +1,118 @@
+"""Every gap estimator by name: what stage 1 of the pipeline computes for an algorithm.
+
+  name              algorithm        per-source-sample value (what its treatment consumes)
+  knn               DmC, DmC-K       w_k in (0, 1], high = close to the target (Eq. 9)
+  knn-conditional   (ablation)       the same with the conditional k-NN estimate
+  classifier        DARA             Delta_r, DARA's reward penalty (high = source-like)
+  classifier-score  dmc-classifier   Delta_r mapped to (0, 1] with Eq. 9's w = 1 / (1 + rho - min rho)
+  contrastive       IGDF             h = sigmoid(phi(s, a) . psi(s')) in (0, 1), high = target-like
+  transport         OTDF             d = -sum_j C_ij mu*_ij <= 0, high = close to the target
+  dynamics          BOSA             log p_hat_tar(s'|s,a) relative to the target data's median
+
+``estimate(name, source, target, profile, seed)`` returns an ``Estimate`` with those ``values`` and
+a ``gap_like`` view of them (high = far from the target) for comparisons against the simulator's
+oracle gap (``bench/estimator_oracle_report.py``). ``estimator_config(name, profile)`` is the part
+of a profile an estimator depends on: the pipeline's cache key for the scores stage.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dmc.data import Transitions
+from dmc.errors import DmcError
+
+# name -> (profile fields it reads, whether it depends on the seed, is higher = closer to target)
+ESTIMATORS: dict[str, tuple[tuple[str, ...], bool, bool]] = {
+    "knn": (("knn_k", "knn_exact"), False, True),
+    "knn-conditional": (("knn_k", "knn_exact"), False, True),
+    "classifier": (("estimator_hidden", "classifier_steps", "classifier_noise"), True, False),
+    "classifier-score": (("estimator_hidden", "classifier_steps", "classifier_noise"), True, True),
+    "contrastive": (("estimator_hidden", "contrastive_steps", "contrastive_dim"), True, True),
+    "transport": (("ot_chunk",), False, True),
+    "dynamics": (("dynamics_ensemble", "dynamics_steps", "dynamics_hidden"), True, True),
+}
+
+
+@dataclass(frozen=True, eq=False)
+class Estimate:
+    name: str
+    values: np.ndarray  # (N,) float32, what the algorithm's treatment consumes
+    gap_like: np.ndarray  # (N,) high = far from the target domain
+    seconds: float = 0.0
+    info: dict = field(default_factory=dict)
+
+
+def _check(name: str) -> tuple[tuple[str, ...], bool, bool]:
+    try:
+        return ESTIMATORS[name]
+    except KeyError:
+        raise DmcError(f"unknown gap estimator {name!r}; expected one of {', '.join(ESTIMATORS)}") from None
+
+
+def estimator_config(name: str, profile, seed: int = 0) -> dict:
+    """The estimator's name and the budgets (and seed, for trained ones) its scores depend on."""
+    fields, seeded, _ = _check(name)
+    if name in ("knn", "knn-conditional"):  # the k-NN stage's historical key
+        return {"estimator": name, "k": profile.knn_k, "exact": profile.knn_exact}
+    cfg = {"estimator": name, **{f: getattr(profile, f) for f in fields}}
+    if seeded:
+        cfg["seed"] = seed
+    return cfg
+
+
+def _values(name: str, source: Transitions, target: Transitions, profile, seed: int) -> tuple[np.ndarray, dict]:
+    if name in ("knn", "knn-conditional"):
+        from dmc.gap.knn import knn_scores
+
+        res = knn_scores(source, target, k=profile.knn_k, estimator=name, exact=profile.knn_exact)
+        return np.asarray(res.scores, np.float32), {}
+    if name in ("classifier", "classifier-score"):
+        from dmc.gap.classifier import ClassifierConfig, classifier_score, train_domain_classifiers
+
+        cfg = ClassifierConfig(hidden=tuple(profile.estimator_hidden), steps=profile.classifier_steps,
+                               noise=profile.classifier_noise)
+        clf = train_domain_classifiers(source, target, cfg, seed=seed)
+        penalty = clf.penalty(source)
+        info = {"loss_first": clf.losses[0], "loss_last": clf.losses[-1]}
+        return (penalty if name == "classifier" else classifier_score(penalty)), info
+    if name == "contrastive":
+        from dmc.gap.contrastive import ContrastiveConfig, train_contrastive
+
+        cfg = ContrastiveConfig(hidden=tuple(profile.estimator_hidden), dim=profile.contrastive_dim,
+                                steps=profile.contrastive_steps)
+        enc = train_contrastive(source, target, cfg, seed=seed)
+        return enc.score(source), {"loss_first": enc.losses[0], "loss_last": enc.losses[-1]}
+    if name == "transport":
+        from dmc.gap.transport import TransportConfig, ot_deviation
+
+        return ot_deviation(source, target, TransportConfig(chunk=profile.ot_chunk)), {}
+    if name == "dynamics":
+        from dmc.gap.dynamics import DynamicsConfig, train_dynamics
+
+        cfg = DynamicsConfig(ensemble=profile.dynamics_ensemble, steps=profile.dynamics_steps,
+                             hidden=profile.dynamics_hidden)
+        model = train_dynamics(target, cfg, seed=seed)
+        return model.score(source), {"loss_first": model.losses[0], "loss_last": model.losses[-1],
+                                     "reference": model.reference}
+    raise AssertionError(name)
+
+
+def estimate(name: str, source: Transitions, target: Transitions, profile, seed: int = 0) -> Estimate:
+    """Run gap estimator ``name`` on (source, target) with ``profile``'s budgets.
+
+    ``profile`` is a ``dmc.experiments.RunProfile`` (or any object with the fields of
+    ``ESTIMATORS[name]``, e.g. ``dmc.experiments.get_run_profile("demo")``).
+    """
+    _, _, closer_is_higher = _check(name)
+    t0 = time.time()
+    values, info = _values(name, source, target, profile, seed)
+    values = np.asarray(values, np.float32)
+    if values.shape != (len(source),) or not np.all(np.isfinite(values)):
+        raise DmcError(f"gap estimator {name!r} gave {values.shape} values for {len(source)} source rows "
+                       "(or non-finite ones)")
+    gap_like = -values if closer_is_higher else values
+    return Estimate(name, values, gap_like.astype(np.float32), time.time() - t0, info)

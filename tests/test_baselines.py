@@ -1,0 +1,239 @@
+"""The baselines and DmC's ablations: each treatment does what the paper says, the learned gap
+estimators learn on tiny budgets, and every algorithm runs end to end through dmc.experiments.run."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dmc.agents import Treatment
+from dmc.agents.bosa import bosa_q_loss
+from dmc.agents.srpo import SRPOConfig, init_srpo, make_srpo_update, srpo_bonus
+from dmc.agents.treatments import keep_top
+from dmc.benchmark import random_policy, rollout
+from dmc.data import write_hdf5
+from dmc.errors import DmcError
+from dmc.experiments import ALGOS, get_algo, get_run_profile, run
+
+from helpers import tiny
+
+
+def auc(high, low) -> float:
+    """P(a random ``high`` > a random ``low``)."""
+    high, low = np.asarray(high)[:, None], np.asarray(low)[None, :]
+    return float((high > low).mean() + 0.5 * (high == low).mean())
+
+
+# -- treatments on tiny batches ---------------------------------------------------------------------
+def batch(w, rew=None):
+    w = jnp.asarray(w, jnp.float32)
+    n = len(w)
+    return {"obs": jnp.zeros((n, 2)), "act": jnp.zeros((n, 1)), "nxt": jnp.zeros((n, 2)), "done": jnp.zeros(n),
+            "rew": jnp.ones(n) if rew is None else jnp.asarray(rew, jnp.float32), "w": w}
+
+
+def test_dara_penalises_source_like_transitions_and_clips_at_10():
+    w = [-20.0, -1.0, 0.0, 2.0, 30.0]  # Delta_r: high = source-like
+    out = Treatment("dara", alpha=0.1, clip=10.0).apply(batch(w))
+    np.testing.assert_allclose(out["rew"], [1 + 1.0, 1.1, 1.0, 0.8, 1 - 1.0], rtol=1e-6)
+    np.testing.assert_allclose(out["omega"], np.ones(5))
+    assert "w" not in out
+
+
+def test_igdf_keeps_exactly_the_top_75_percent_weighted_by_alpha_h():
+    h = np.array([0.9, 0.1, 0.5, 0.3, 0.7, 0.2, 0.8, 0.6])
+    omega = np.asarray(Treatment("igdf", xi=0.25, alpha=2.0).omega(jnp.asarray(h)))
+    kept = h >= np.sort(h)[2]  # the 6 highest of 8
+    assert (omega > 0).sum() == 6
+    np.testing.assert_allclose(omega, np.where(kept, 2.0 * h, 0.0), rtol=1e-6)
+    big = jnp.asarray(np.random.default_rng(0).uniform(size=128))
+    assert int((Treatment("igdf", xi=0.25).omega(big) > 0).sum()) == 96
+
+
+def test_otdf_keeps_the_top_80_percent_weighted_by_exp_of_minmax_deviation():
+    d = np.array([-0.9, -0.1, -0.5, -0.3, -0.7, -0.2, -0.8, -0.6, -0.4, -1.0])
+    omega = np.asarray(Treatment("otdf", xi=0.2).omega(jnp.asarray(d)))
+    d_hat = (d - d.max()) / (d.max() - d.min())  # in [-1, 0]
+    kept = d >= np.sort(d)[2]  # drop the two farthest
+    assert (omega > 0).sum() == 8
+    np.testing.assert_allclose(omega, np.where(kept, np.exp(d_hat), 0.0), rtol=1e-6)
+    assert omega.max() == pytest.approx(1.0)
+
+
+def test_bosa_filter_zeroes_td_on_unsupported_transitions_and_adds_the_value_penalty():
+    w = jnp.log(jnp.array([0.001, 0.5, 2.0, 0.009, 0.011]))  # relative target-dynamics likelihoods
+    omega = Treatment("bosa").omega(w)
+    np.testing.assert_allclose(omega, [0, 1, 1, 0, 1])
+    # L_mix by hand: 2 source rows (the first unsupported), 2 target rows, 2 heads
+    q = jnp.array([[1.0, 2.0, 3.0, 4.0], [1.5, 2.5, 2.0, 5.0]])
+    target = jnp.array([0.0, 0.0, 1.0, 1.0])
+    om = jnp.array([0.0, 1.0])
+    h1 = (0 * 1.0**2 + 2.0**2) / 2 + (2.0**2 + 3.0**2) / 2 + 0.1 * (1.0 + 2.0) / 2
+    h2 = (0 * 1.5**2 + 2.5**2) / 2 + (1.0**2 + 4.0**2) / 2 + 0.1 * (1.5 + 2.5) / 2
+    assert float(bosa_q_loss(q, target, om, 2, 0.1)) == pytest.approx(h1 + h2, rel=1e-6)
+
+
+def test_dmc_filter_only_is_the_unweighted_indicator():
+    w = jnp.array([0.9, 0.1, 0.5, 0.3, 0.7, 0.2])
+    np.testing.assert_allclose(Treatment("dmc-filter", xi=0.5).omega(w), [1, 0, 1, 0, 1, 0])
+    np.testing.assert_allclose(Treatment("dmc", xi=0.5).omega(w), [0.9, 0, 0.5, 0, 0.7, 0])
+
+
+def test_keep_top_and_unknown_kind():
+    np.testing.assert_array_equal(keep_top(jnp.array([3.0, 1.0, 2.0, 0.0]), 0.5), [1, 0, 1, 0])
+    with pytest.raises(ValueError, match="unknown treatment"):
+        Treatment("nope")
+
+
+def test_srpo_raises_the_rewards_of_high_discriminator_states():
+    assert float(srpo_bonus(jnp.array(0.5), SRPOConfig(coef=0.1))) == pytest.approx(0.1)
+    assert float(srpo_bonus(jnp.array(0.9), SRPOConfig(coef=0.1))) == pytest.approx(0.9, rel=1e-5)
+    assert float(srpo_bonus(jnp.array(0.9999), SRPOConfig(coef=0.1, max_ratio=10.0))) == pytest.approx(1.0)
+
+    # V(s) = s[0]: the states with the larger first coordinate are the "real" (high-value) half
+    from flax.training.train_state import TrainState
+    import optax
+
+    v = TrainState.create(apply_fn=lambda p, o: o[:, 0], params={}, tx=optax.identity())
+
+    def fake_iql(state, src, tar):  # report the rewards IQL would see
+        return dict(state), {"rew": src["rew"]}
+
+    cfg = SRPOConfig(hidden=(16,), lr=1e-2)
+    state = init_srpo(jax.random.PRNGKey(0), 2, {"v": v, "key": jax.random.PRNGKey(1), "step": 0}, cfg)
+    update = jax.jit(make_srpo_update(fake_iql, cfg))
+    obs = jnp.asarray(np.random.default_rng(0).normal(size=(32, 2)), jnp.float32)
+    src = {"obs": obs, "act": jnp.zeros((32, 1)), "rew": jnp.zeros(32), "nxt": obs, "done": jnp.zeros(32),
+           "omega": jnp.ones(32)}
+    tar = {k: x[:8] for k, x in src.items() if k != "omega"}
+    for _ in range(200):
+        state, metrics = update(state, src, tar)
+    bonus = np.asarray(metrics["rew"])  # rewards were 0, so these are the bonuses
+    assert float(metrics["srpo_bonus"]) == pytest.approx(bonus.mean(), rel=1e-5)
+    high = np.asarray(obs[:, 0]) > np.median(np.asarray(obs[:, 0]))
+    assert (bonus > 0).all()
+    assert bonus[high].mean() > 3 * bonus[~high].mean()
+    assert auc(bonus[high], bonus[~high]) > 0.9
+
+
+# -- learned estimators on tiny budgets ------------------------------------------------------------
+@pytest.fixture(scope="module")
+def domains():
+    """Random-policy rollouts in the source (gravity 1) and target (gravity 0.5) Hopper; 800 to fit, 400 held out."""
+    src = rollout("hopper-source", random_policy(3), size=1200, seed=0)
+    tar = rollout("hopper-gravity", random_policy(3), size=1200, seed=1)
+    return {"src": src.select(slice(0, 800)), "src_held": src.select(slice(800, None)),
+            "tar": tar.select(slice(0, 800)), "tar_held": tar.select(slice(800, None))}
+
+
+def test_domain_classifier_penalty_is_higher_on_held_out_source(domains):
+    from dmc.gap.classifier import ClassifierConfig, classifier_score, train_domain_classifiers
+
+    # input noise 0.1, not DARA's 1.0: with 1000 steps on 800 rows the noisy classifiers learn ~nothing
+    clf = train_domain_classifiers(domains["src"], domains["tar"], ClassifierConfig(hidden=(32, 32), steps=1000,
+                                                                                    noise=0.1), seed=0, chunk=250)
+    assert clf.losses[-1] < clf.losses[0]
+    p_src, p_tar = clf.penalty(domains["src_held"]), clf.penalty(domains["tar_held"])
+    assert p_src.mean() > p_tar.mean()
+    assert auc(p_src, p_tar) > 0.57  # 0.62 when written
+    w = classifier_score(np.concatenate([p_src, p_tar]))
+    assert w.max() == pytest.approx(1.0) and w.min() > 0
+    assert w[: len(p_src)].mean() < w[len(p_src):].mean()
+
+
+def test_contrastive_score_is_higher_on_held_out_target(domains):
+    from dmc.gap.contrastive import ContrastiveConfig, train_contrastive
+
+    enc = train_contrastive(domains["src"], domains["tar"], ContrastiveConfig(hidden=(32, 32), dim=16, steps=1000),
+                            seed=0, chunk=250)
+    assert enc.losses[-1] < enc.losses[0]
+    h_src, h_tar = enc.score(domains["src_held"]), enc.score(domains["tar_held"])
+    assert ((h_src > 0) & (h_src < 1)).all()
+    assert auc(h_tar, h_src) > 0.65  # 0.75 when written
+
+
+def test_dynamics_ensemble_gives_target_transitions_higher_likelihood(domains):
+    from dmc.gap.dynamics import DynamicsConfig, train_dynamics
+
+    model = train_dynamics(domains["tar"], DynamicsConfig(ensemble=2, hidden=64, steps=2000), seed=0, chunk=500)
+    assert model.losses[-1] < model.losses[0]
+    s_src, s_tar = model.score(domains["src_held"]), model.score(domains["tar_held"])
+    assert abs(np.median(model.score(domains["tar"]))) < 1e-4  # relative to the target data's median
+    assert auc(s_tar, s_src) > 0.57  # 0.63 when written
+    assert np.median(s_tar) > np.median(s_src)
+
+
+def test_ot_deviation_is_higher_for_source_rows_near_the_target():
+    from dmc.gap.transport import TransportConfig, ot_deviation
+
+    rng = np.random.default_rng(0)
+    tar = tiny(200, seed=1)
+    near = tar.select(slice(0, 100))
+    near = near.replace(observations=near.observations + 0.05 * rng.normal(size=near.observations.shape))
+    far = tiny(100, seed=2)
+    far = far.replace(observations=far.observations + 3.0, next_observations=far.next_observations - 3.0)
+    from dmc.data import concatenate
+
+    src = concatenate([near, far])
+    d = ot_deviation(src, tar, TransportConfig(chunk=64))  # uneven chunks: 64, 64, 64, 8
+    assert d.shape == (200,) and (d <= 1e-6).all()
+    assert auc(d[:100], d[100:]) > 0.95
+
+
+def test_estimator_registry(domains):
+    from dmc.gap.estimators import ESTIMATORS, estimate, estimator_config
+
+    p = get_run_profile("demo", ot_chunk=400)
+    est = estimate("transport", domains["src_held"], domains["tar"], p)
+    assert est.values.shape == (400,) and np.allclose(est.gap_like, -est.values)
+    assert estimator_config("knn", p) == {"estimator": "knn", "k": 5, "exact": False}
+    assert estimator_config("classifier", p, seed=3)["seed"] == 3
+    assert "seed" not in estimator_config("transport", p, seed=3)
+    assert {a.estimator for a in ALGOS.values()} - {None} <= set(ESTIMATORS)
+    with pytest.raises(DmcError, match="unknown gap estimator"):
+        estimate("nope", domains["src"], domains["tar"], p)
+
+
+def test_algos_are_registered():
+    assert get_algo("dmc-no-diffusion") is get_algo("dmc-k")
+    assert get_algo("otdf").lambda_for("gravity") == 0.5 and get_algo("otdf").lambda_for("kinematic") == 0.1
+    assert get_algo("dara").treatment.alpha == 0.1 and get_algo("igdf").treatment.xi == 0.25
+    with pytest.raises(DmcError, match="unknown algorithm"):
+        get_algo("cql")
+
+
+# -- end to end ------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("baseline_data")
+    write_hdf5(rollout("hopper-source", random_policy(3), size=600, seed=0), d / "source.hdf5")
+    write_hdf5(rollout("hopper-gravity", random_policy(3), size=300, seed=1), d / "target.hdf5")
+    return d
+
+
+TINY = dict(iql_steps=200, eval_every=100, eval_episodes=1, cvae_steps=50, cvae_hidden=32, hidden=(32, 32),
+            estimator_hidden=(32, 32), classifier_steps=100, contrastive_steps=100, contrastive_dim=8, ot_chunk=300,
+            dynamics_ensemble=2, dynamics_steps=100, dynamics_hidden=32,
+            diffusion_overrides={"train_steps": 50, "width": 32, "blocks": 1, "num_samples": 200, "sample_steps": 4,
+                                 "steps_per_call": 50, "batch_size": 64, "sample_batch": 200})
+
+E2E = ["iql", "dara", "bosa", "srpo", "igdf", "otdf", "dmc", "dmc-k", "dmc-upsample-target", "dmc-no-guidance",
+       "dmc-classifier", "dmc-no-q-weight"]
+
+
+@pytest.mark.parametrize("algo", E2E)
+def test_end_to_end(algo, files, tmp_path):
+    p = get_run_profile("demo", **TINY)
+    rec = run("hopper-gravity-m-m", algo, p, seed=0, source=files / "source.hdf5", target=files / "target.hdf5",
+              runs_dir=tmp_path, quiet=True)
+    a = get_algo(algo)
+    assert rec["algo"] == algo and rec["learner"] == a.learner
+    assert [r["step"] for r in rec["curve"]] == [100, 200]
+    assert np.isfinite(rec["normalized_score"]["last"])
+    assert ("diffusion" in rec["stage_seconds"]) == a.diffusion
+    assert rec["cvae_lambda"] == a.lambda_for("gravity")
+    assert (tmp_path / f"hopper-gravity-m-m-{algo}-demo-s0" / "result.json").exists()
+
+
+def test_every_algorithm_has_an_end_to_end_test():
+    assert set(E2E) == set(ALGOS)
