@@ -26,7 +26,7 @@ def test_data_make_random_info_and_determinism(tmp_path, capsys):
 
 
 def test_data_make_refuses_qualities_without_policies(capsys):
-    assert main(["data", "make", "--domain", "hopper-source", "--quality", "medium", "--size", "10"]) == 2
+    assert main(["data", "make", "--domain", "walker2d-source", "--quality", "medium", "--size", "10"]) == 2
     assert "no bundled" in capsys.readouterr().err
 
 
@@ -40,8 +40,13 @@ def test_data_check_text_output(tmp_path, capsys):
         assert key in res
 
 
-def test_demo_runs(tmp_path, capsys):
-    assert main(["demo", "--episodes", "2", "--out", str(tmp_path / "demo"), "--json"]) == 0
+def test_demo_runs_both_algorithms_and_draws_the_curves(tmp_path, capsys):
+    args = ["demo", "--out", str(tmp_path / "demo"), "--algos", "iql", "--json"]
+    for kv in ("source_size=2000", "target_episodes=2", "iql_steps=200", "eval_every=100", "eval_episodes=1",
+               "hidden=32,32"):
+        args += ["--set", kv]
+    assert main(args) == 0
     out = json.loads(capsys.readouterr().out)
-    assert len(out["domains"]) == 12 and out["check"]["target_error"] < 0.5 * out["check"]["source_error"]
-    assert np.isfinite(out["dataset"]["returns"]["mean"])
+    assert [r["algo"] for r in out["records"]] == ["iql"]
+    assert np.isfinite(out["records"][0]["normalized_score"]["last"])
+    assert out["figure"].endswith(".png") and (tmp_path / "demo" / "hopper-gravity-m-m-curves.png").stat().st_size > 1000

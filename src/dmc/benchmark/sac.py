@@ -26,6 +26,7 @@ from flax import serialization
 from flax.training.train_state import TrainState
 
 from dmc.domains import get_domain, make_env
+from dmc.evaluate import evaluate_policy
 from dmc.paths import atomic_path, write_text_atomic
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
@@ -208,26 +209,6 @@ class ReplayBuffer:
             self.size, self.ptr = n, int(z["ptr"])
 
 
-def evaluate(domain, act, params, episodes: int, seed: int) -> np.ndarray:
-    """Returns of ``episodes`` deterministic episodes, all envs stepped together."""
-    envs = [make_env(domain) for _ in range(episodes)]
-    obs = np.stack([e.reset(seed=seed + i)[0] for i, e in enumerate(envs)])
-    alive = np.ones(episodes, bool)
-    returns = np.zeros(episodes)
-    key = jax.random.PRNGKey(0)
-    while alive.any():
-        a = np.asarray(act(params, obs, key, True))
-        for i, e in enumerate(envs):
-            if not alive[i]:
-                continue
-            obs[i], r, term, trunc, _ = e.step(a[i])
-            returns[i] += r
-            alive[i] = not (term or trunc)
-    for e in envs:
-        e.close()
-    return returns
-
-
 def actor_params(state) -> dict:
     return jax.device_get(state["actor"].params)
 
@@ -287,16 +268,17 @@ def train_sac(domain: str, out: "str | Path", cfg: SACConfig = SACConfig(), init
             metrics = {k: float(v) for k, v in m.items()}
         bar.update(cfg.chunk)
         if step % cfg.eval_every == 0:
-            rets = evaluate(d, act, state["actor"].params, cfg.eval_episodes, seed=10_000)
+            params = state["actor"].params
+            ev = evaluate_policy(d.name, lambda o: act(params, o, key, True), cfg.eval_episodes, seed=10_000)
             params = actor_params(state)
             snap = out / "snapshots" / f"step_{step:08d}.msgpack"
             with atomic_path(snap) as tmp:
                 Path(tmp).write_bytes(serialization.to_bytes(params))
-            row = {"step": step, "return_mean": float(rets.mean()), "return_std": float(rets.std()),
+            row = {"step": step, "return_mean": ev["return_mean"], "return_std": ev["return_std"],
                    "episodes": episode, "seconds": time.time() - t0, **metrics}
             with open(out / "curve.jsonl", "a") as f:
                 f.write(json.dumps(row) + "\n")
-            bar.set_postfix(ret=f"{rets.mean():.0f}")
+            bar.set_postfix(ret=f"{ev['return_mean']:.0f}")
             blob = {"state": serialization.to_state_dict(state), "step": step, "episode": episode,
                     "rng": json.dumps(rng.bit_generator.state)}
             buf.save(out / "buffer.npz")

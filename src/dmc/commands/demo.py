@@ -18,17 +18,21 @@ def register(sub) -> None:
     p.add_argument("--algos", default="dmc,iql")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="runs/demo", help="folder for the demo's runs and figure")
+    p.add_argument("--set", action="append", metavar="FIELD=VALUE",
+                   help="override a demo-profile field, e.g. --set iql_steps=2000 --set diffusion.train_steps=500")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    from dmc.experiments import run as run_experiment
+    from dmc.experiments import get_run_profile, run as run_experiment
     from dmc.experiments.figures import learning_curves
+    from dmc.experiments.profiles import parse_run_overrides
 
     out = Path(args.out)
-    records = [run_experiment(args.task, algo, "demo", args.seed, runs_dir=out, quiet=args.quiet or args.json)
+    profile = get_run_profile("demo", **parse_run_overrides(args.set))
+    records = [run_experiment(args.task, algo, profile, args.seed, runs_dir=out, quiet=args.quiet or args.json)
                for algo in args.algos.split(",")]
     fig = learning_curves(records, out / f"{args.task}-curves.png", title=f"{args.task} (demo profile)")
     if args.json:

@@ -8,22 +8,27 @@ from dmc.commands import print_json
 def register(sub) -> None:
     p = sub.add_parser("run", help="run one task end to end: datasets, scores, diffusion, training, evaluation")
     p.add_argument("--task", required=True, help="e.g. hopper-gravity-m-m")
-    p.add_argument("--algo", default="dmc")
+    p.add_argument("--algo", default="dmc", help="dmc, iql, dara, bosa, srpo, igdf, otdf, or an ablation "
+                   "(dmc-k, dmc-upsample-target, dmc-no-guidance, dmc-classifier, dmc-no-q-weight)")
     p.add_argument("--profile", default="cpu", help="demo | cpu | paper")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--source", help="source dataset file (default: made with the behaviour policies)")
     p.add_argument("--target", help="target dataset file (default: made with the behaviour policies)")
     p.add_argument("--runs", default="runs", help="folder for run outputs (default runs/)")
     p.add_argument("--name", help="run folder name (default <task>-<algo>-<profile>-s<seed>)")
+    p.add_argument("--set", action="append", metavar="FIELD=VALUE",
+                   help="override a profile field, e.g. --set iql_steps=50000 --set diffusion.num_samples=100000")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run_cmd)
 
 
 def run_cmd(args) -> int:
-    from dmc.experiments import run
+    from dmc.experiments import get_run_profile, run
+    from dmc.experiments.profiles import parse_run_overrides
 
-    rec = run(args.task, args.algo, args.profile, args.seed, source=args.source, target=args.target,
+    profile = get_run_profile(args.profile, **parse_run_overrides(args.set, args.profile))
+    rec = run(args.task, args.algo, profile, args.seed, source=args.source, target=args.target,
               runs_dir=args.runs, name=args.name, quiet=args.quiet or args.json)
     if args.json:
         print_json({k: rec[k] for k in ("task", "algo", "seed", "profile", "normalized_score", "stage_seconds")})

@@ -63,3 +63,37 @@ def get_run_profile(name: "str | RunProfile", **overrides) -> RunProfile:
     if bad:
         raise DmcError(f"unknown profile field(s) {', '.join(bad)}")
     return dataclasses.replace(p, **overrides)
+
+
+def parse_run_overrides(items: list[str] | None, base: str = "demo") -> dict:
+    """``--set`` items -> RunProfile overrides. ``diffusion.FIELD=V`` sets a diffusion-profile field;
+    ``hidden=64,64`` gives a tuple; other values take the type of the demo profile's field."""
+    from dmc.diffusion.profiles import parse_overrides
+
+    fields = {f.name for f in dataclasses.fields(RunProfile)} - {"name", "diffusion_overrides"}
+    out: dict = {}
+    diffusion = []
+    for item in items or []:
+        key, sep, val = item.partition("=")
+        key = key.strip().replace("-", "_")
+        if key.startswith("diffusion."):
+            diffusion.append(f"{key.split('.', 1)[1]}={val}")
+            continue
+        if not sep or key not in fields:
+            raise DmcError(f"--set {item!r}: expected FIELD=VALUE with FIELD one of {', '.join(sorted(fields))} "
+                           "or diffusion.FIELD")
+        default = getattr(PROFILES["demo"], key)  # the demo profile sets every field, so it fixes the types
+        try:
+            if key == "hidden":
+                out[key] = tuple(int(v) for v in val.split(","))
+            elif isinstance(default, bool):
+                out[key] = val.lower() in ("1", "true", "yes")
+            elif default is None or isinstance(default, int):
+                out[key] = int(val)
+            else:
+                out[key] = type(default)(val)
+        except ValueError:
+            raise DmcError(f"--set {item!r}: {val!r} is not a valid {key}") from None
+    if diffusion:
+        out["diffusion_overrides"] = {**get_run_profile(base).diffusion_overrides, **parse_overrides(diffusion)}
+    return out

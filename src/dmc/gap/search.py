@@ -20,8 +20,9 @@ import numpy as np
 from dmc.errors import DmcError
 
 # Queries x base points up to which exact search is the default on a CPU (a few seconds on 2 cores).
-# Beyond it the IVF index: 1M x 5k exact takes 10-30 s on 2 cores, a 1M self search ~24 min.
+# Beyond it the IVF index: 1M x 5k exact takes 10-30 s on 2 cores, a 1M self search 24-64 min.
 EXACT_PAIRS = 1e9
+# Queries per FAISS call: brute force was ~4x slower per pair in calls of 4096 queries than of 32768.
 CHUNK = 32768
 
 
@@ -200,7 +201,7 @@ def knn_distances(
             # The queries are the base: one coarse search gives both where each point is stored
             # (its nearest list) and which lists it probes. Queries then run grouped by list, so
             # the lists they scan stay in cache (2x faster than random order on 1M points).
-            lists, list_dist = _coarse(index, xq, cfg, bar)
+            lists, list_dist = _coarse(index, xq, bar)
             index.add_preassigned(lists[:, 0])
             order = np.argsort(lists[:, 0], kind="stable")
         for start in range(0, n_q, CHUNK):
@@ -226,7 +227,7 @@ def knn_distances(
     return out, info
 
 
-def _coarse(index: _Index, xq: np.ndarray, cfg: SearchConfig, bar) -> tuple[np.ndarray, np.ndarray]:
+def _coarse(index: _Index, xq: np.ndarray, bar) -> tuple[np.ndarray, np.ndarray]:
     nprobe = index.index.nprobe
     lists = np.empty((len(xq), nprobe), dtype=np.int64)
     dist = np.empty((len(xq), nprobe), dtype=np.float32)

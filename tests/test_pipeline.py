@@ -1,0 +1,75 @@
+"""The staged pipeline end to end on the bundled hopper policies, with tiny budgets."""
+
+import json
+
+import numpy as np
+import pytest
+
+from dmc.benchmark.make import make_dataset
+from dmc.benchmark.rollout import random_policy
+from dmc.cli import main
+from dmc.domains import get_domain
+from dmc.evaluate import evaluate_policy
+from dmc.experiments import get_run_profile, run
+from dmc.experiments.profiles import parse_run_overrides
+
+TINY = dict(iql_steps=600, eval_every=300, eval_episodes=2, hidden=(64, 64), cvae_steps=50, cvae_hidden=32,
+            diffusion_overrides={"train_steps": 100, "width": 64, "num_samples": 500, "steps_per_call": 50,
+                                 "sample_steps": 4})
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("data")
+    src, _ = make_dataset("hopper-source", "medium", size=4000, seed=0, out=d / "src.hdf5")
+    tar, _ = make_dataset("hopper-gravity", "medium", episodes=3, seed=0, out=d / "tar.hdf5")
+    return src, tar
+
+
+def test_a_tiny_iql_run_beats_the_random_policy(files, tmp_path):
+    src, tar = files
+    rec = run("hopper-gravity-m-m", "iql", get_run_profile("demo", **TINY), 0, source=src, target=tar,
+              runs_dir=tmp_path, quiet=True)
+    rand = evaluate_policy("hopper-gravity", lambda o: random_policy(3)(o, np.random.default_rng(0)), 5)
+    # 600 steps of IQL already beat the random policy (3.1 vs 1.4 here; deterministic for a seed on CPU)
+    assert rec["normalized_score"]["best"] > rand["normalized"] + 1.0, (rec["normalized_score"], rand)
+    saved = json.loads((tmp_path / "hopper-gravity-m-m-iql-demo-s0" / "result.json").read_text())
+    assert saved["normalized_score"] == rec["normalized_score"] and len(saved["curve"]) == 2
+    assert set(saved["stage_seconds"]) >= {"datasets", "scores", "prior", "train"}
+
+
+def test_dmc_runs_every_stage_and_caches_them(files, tmp_path, capsys):
+    src, tar = files
+    args = ["run", "--task", "hopper-gravity-m-m", "--algo", "dmc", "--profile", "demo", "--source", str(src),
+            "--target", str(tar), "--runs", str(tmp_path), "--json",
+            "--set", "iql_steps=300", "--set", "eval_every=300", "--set", "eval_episodes=1", "--set", "hidden=32,32",
+            "--set", "cvae_steps=50", "--set", "cvae_hidden=32", "--set", "diffusion.train_steps=100",
+            "--set", "diffusion.width=64", "--set", "diffusion.num_samples=500", "--set", "diffusion.steps_per_call=50",
+            "--set", "diffusion.sample_steps=4"]
+    assert main(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert {"normalized_score", "stage_seconds"} <= set(out) and {"last", "best"} <= set(out["normalized_score"])
+    assert {"scores", "diffusion", "prior", "train"} <= set(out["stage_seconds"])
+    # a second run with another name reuses the cached scores, diffusion model and prior
+    assert main(args + ["--name", "again"]) == 0
+    again = json.loads(capsys.readouterr().out)
+    for stage in ("scores", "diffusion", "prior"):
+        assert again["stage_seconds"][stage] < max(0.5 * out["stage_seconds"][stage], 2.0), stage
+
+
+def test_run_overrides_parse_and_reject_bad_fields():
+    o = parse_run_overrides(["iql_steps=10", "hidden=8,8", "diffusion.width=32"], "cpu")
+    assert o["iql_steps"] == 10 and o["hidden"] == (8, 8) and o["diffusion_overrides"]["width"] == 32
+    from dmc.errors import DmcError
+
+    with pytest.raises(DmcError, match="--set 'nope=1'"):
+        parse_run_overrides(["nope=1"])
+
+
+def test_bundled_hopper_policies_order_expert_medium_random():
+    rets = {}
+    for q in ("random", "medium", "expert"):
+        _, s = make_dataset("hopper-source", q, episodes=2, seed=0, out=None)
+        rets[q] = s["returns"]["mean"]
+    assert rets["expert"] > rets["medium"] > rets["random"], rets
+    assert get_domain("hopper-source")
