@@ -17,6 +17,9 @@ import time
 
 import numpy as np
 
+# PyTorch eager spins its OpenMP threads by default, which collapses under any other load.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 
 def bench_jax(steps: int, prior: bool, obs_dim=11, act_dim=3, n=100_000) -> float:
     import jax

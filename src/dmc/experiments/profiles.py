@@ -45,7 +45,11 @@ PROFILES = {
                        iql_steps=6_000, eval_every=2_000, eval_episodes=5, cvae_steps=1_000, cvae_hidden=256,
                        classifier_steps=2_000, contrastive_steps=1_000, ot_chunk=5_000, dynamics_ensemble=3,
                        dynamics_steps=1_000),
-    "cpu": RunProfile("cpu", diffusion="cpu", iql_steps=150_000, eval_every=10_000, eval_episodes=10,
+    # cpu: sized from per-step rates measured on the 2-core machines (BENCHMARKS.md) so that one DmC
+    # task, all stages, fits ~30 min: diffusion W 512 for 10k steps + 100k Heun-32 samples (~9 min),
+    # CVAE 10k steps (~2 min), 60k DmC steps (~11 min), k-NN (~1 min). Not yet timed as a whole run.
+    "cpu": RunProfile("cpu", diffusion="cpu", diffusion_overrides={"train_steps": 10_000, "num_samples": 100_000},
+                      iql_steps=60_000, eval_every=10_000, eval_episodes=10,
                       cvae_steps=10_000, classifier_steps=20_000, dynamics_steps=5_000),
     "paper": RunProfile("paper", diffusion="paper", iql_steps=1_000_000, eval_every=5_000, eval_episodes=10,
                         cvae_steps=10_000),
