@@ -1,4 +1,6 @@
-"""Network building blocks every part shares: an MLP, a residual MLP, a random-Fourier embedding.
+"""Network building blocks every part shares: an MLP, a residual MLP, a random-Fourier embedding,
+and the conditional VAE (BCQ/SPOT style) with its ELBO, which the policy prior and BOSA's
+dynamics model both use.
 
 All take ``dtype``: the dtype of the matmuls (parameters stay float32); float32 is the default
 everywhere. ``jnp.bfloat16`` is for backends with fast bf16 matmuls (GPU tensor cores); on XLA:CPU
@@ -86,3 +88,36 @@ class FourierEmbedding(nn.Module):
         t = jnp.asarray(t, jnp.float32).reshape(-1, 1)
         angles = 2 * np.pi * t * freqs[None, :]
         return jnp.concatenate([t, jnp.sin(angles), jnp.cos(angles)], axis=-1)
+
+
+class CVAE(nn.Module):
+    """q(z | c, x), x = D(c, z). ``action_dim`` is the width of x; ``squash`` bounds x with tanh."""
+
+    action_dim: int
+    hidden: int = 750
+    squash: bool = True
+
+    def setup(self):
+        latent = 2 * self.action_dim
+        self.encoder = MLP((self.hidden, self.hidden, 2 * latent))
+        self.decoder = MLP((self.hidden, self.hidden, self.action_dim))
+
+    def encode(self, obs, act):
+        mean, log_std = jnp.split(self.encoder(jnp.concatenate([obs, act], -1)), 2, -1)
+        return mean, jnp.clip(log_std, -4.0, 15.0)
+
+    def decode(self, obs, z):
+        x = self.decoder(jnp.concatenate([obs, z], -1))
+        return jnp.tanh(x) if self.squash else x
+
+    def __call__(self, obs, act, key):
+        mean, log_std = self.encode(obs, act)
+        z = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
+        return self.decode(obs, z), mean, log_std
+
+
+def elbo(model: CVAE, params, obs, act, key, beta: float = 0.5):
+    """Per-sample ELBO, the estimate of log pi_b(a|s) used in Eq. 11 (one reparameterised z)."""
+    recon, mean, log_std = model.apply(params, obs, act, key)
+    kl = 0.5 * (mean**2 + jnp.exp(2 * log_std) - 1.0 - 2 * log_std).sum(-1)
+    return -((recon - act) ** 2).sum(-1) - beta * kl

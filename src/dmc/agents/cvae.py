@@ -14,13 +14,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import optax
 from flax.training.train_state import TrainState
 
-from dmc.nn import MLP
+from dmc.nn import CVAE, elbo
+
+__all__ = ["CVAE", "CVAEConfig", "elbo", "init_cvae", "train_cvae"]
 
 
 @dataclass(frozen=True)
@@ -30,39 +31,6 @@ class CVAEConfig:
     batch: int = 256
     lr: float = 1e-3
     beta: float = 0.5
-
-
-class CVAE(nn.Module):
-    """q(z | c, x), x = D(c, z). ``action_dim`` is the width of x; ``squash`` bounds x with tanh."""
-
-    action_dim: int
-    hidden: int = 750
-    squash: bool = True
-
-    def setup(self):
-        latent = 2 * self.action_dim
-        self.encoder = MLP((self.hidden, self.hidden, 2 * latent))
-        self.decoder = MLP((self.hidden, self.hidden, self.action_dim))
-
-    def encode(self, obs, act):
-        mean, log_std = jnp.split(self.encoder(jnp.concatenate([obs, act], -1)), 2, -1)
-        return mean, jnp.clip(log_std, -4.0, 15.0)
-
-    def decode(self, obs, z):
-        x = self.decoder(jnp.concatenate([obs, z], -1))
-        return jnp.tanh(x) if self.squash else x
-
-    def __call__(self, obs, act, key):
-        mean, log_std = self.encode(obs, act)
-        z = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
-        return self.decode(obs, z), mean, log_std
-
-
-def elbo(model: CVAE, params, obs, act, key, beta: float = 0.5):
-    """Per-sample ELBO, the estimate of log pi_b(a|s) used in Eq. 11 (one reparameterised z)."""
-    recon, mean, log_std = model.apply(params, obs, act, key)
-    kl = 0.5 * (mean**2 + jnp.exp(2 * log_std) - 1.0 - 2 * log_std).sum(-1)
-    return -((recon - act) ** 2).sum(-1) - beta * kl
 
 
 def init_cvae(key, obs_dim: int, action_dim: int, cfg: CVAEConfig) -> TrainState:

@@ -1,6 +1,6 @@
 """BOSA's target-dynamics model: an ensemble of CVAEs p_hat_tar(s' | s, a) trained on the target data.
 
-Each member is the CVAE of ``dmc.agents.cvae`` used as a generic conditional VAE: the condition is
+Each member is the CVAE of ``dmc.nn`` used as a generic conditional VAE: the condition is
 the standardised (s, a), the modelled variable the standardised state change s' - s (standardised
 with the target data's statistics). Its ELBO (SPOT's form, beta 0.5, averaged over ``num_samples``
 latent draws) estimates log p_hat_tar(s' | s, a) up to a constant; the ensemble averages the members.
@@ -26,7 +26,7 @@ import numpy as np
 import optax
 from flax.training.train_state import TrainState
 
-from dmc.agents.cvae import CVAE, elbo
+from dmc.nn import CVAE, elbo
 from dmc.data import Transitions
 from dmc.gap.training import Standardizer, batched, fit_scan
 
