@@ -41,6 +41,15 @@ def recover_timeouts(observations: np.ndarray, next_observations: np.ndarray, te
     return t
 
 
+def missing_timeouts(arrays: dict) -> np.ndarray:
+    """Timeouts for a file without them: recovered where the arrays are consistent, else zeros
+    (``Transitions`` then reports the inconsistency by key and row)."""
+    obs, nxt, term = arrays["observations"], arrays["next_observations"], np.asarray(arrays["terminals"])
+    if obs.ndim == 2 and nxt.shape == obs.shape and len(term) == len(obs):
+        return recover_timeouts(obs, nxt, term.reshape(len(obs), -1)[:, 0])
+    return np.zeros(len(obs), dtype=np.float32)
+
+
 def _read_metadata(f: h5py.File) -> dict:
     meta = {}
     group = f.get("metadata")
@@ -76,19 +85,11 @@ def read_hdf5(path: "str | os.PathLike") -> Transitions:
             except OSError as e:
                 raise DatasetError(f"cannot read (truncated or corrupt file): {e}", path, key) from None
         metadata = _read_metadata(f)
-    obs = arrays["observations"]
     for key in _CORE:
         if arrays[key].ndim == 0:
             raise DatasetError("expected an array, got a scalar", path, key)
     if "timeouts" not in arrays:
-        n = min(len(obs), len(arrays["next_observations"]), len(arrays["terminals"]))
-        if obs.ndim == 2 and arrays["next_observations"].ndim == 2 and obs.shape[1:] == arrays["next_observations"].shape[1:]:
-            term = np.asarray(arrays["terminals"]).reshape(len(arrays["terminals"]), -1)[:n, 0]
-            arrays["timeouts"] = recover_timeouts(obs[:n], arrays["next_observations"][:n], term)
-            if n != len(obs):  # let Transitions report the length mismatch by key
-                arrays["timeouts"] = np.resize(arrays["timeouts"], len(obs))
-        else:
-            arrays["timeouts"] = np.zeros(len(obs), dtype=np.float32)
+        arrays["timeouts"] = missing_timeouts(arrays)
         metadata.setdefault("format", "otdf")
     else:
         metadata.setdefault("format", "d4rl")

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dmc.data.hdf5 import missing_timeouts
 from dmc.data.transitions import OPTIONAL, REQUIRED, DatasetError, Transitions
 from dmc.paths import atomic_path
 
@@ -30,14 +31,7 @@ def read_npz(path: "str | os.PathLike") -> Transitions:
     except ValueError as e:  # object arrays need pickle, which is refused
         raise DatasetError(f"cannot read without pickle: {e}", path) from None
     if arrays.get("timeouts") is None:
-        from dmc.data.hdf5 import recover_timeouts
-
-        obs, nxt = arrays["observations"], arrays["next_observations"]
-        ok = obs.ndim == 2 and nxt.shape == obs.shape and len(arrays["terminals"]) == len(obs)
-        arrays["timeouts"] = (
-            recover_timeouts(obs, nxt, np.asarray(arrays["terminals"]).reshape(len(obs), -1)[:, 0])
-            if ok else np.zeros(len(obs), dtype=np.float32)
-        )
+        arrays["timeouts"] = missing_timeouts(arrays)
     return Transitions(**arrays, origin=path)
 
 
