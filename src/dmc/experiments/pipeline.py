@@ -35,6 +35,11 @@ def _say(quiet: bool, msg: str) -> None:
         print(msg, flush=True)
 
 
+def _save_npy(path: Path, array: np.ndarray) -> None:
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.save(f, array)  # a file object: np.save(path) would append ".npy" to the temp name
+
+
 def dataset_path(domain: str, quality: str, profile: RunProfile, seed: int, role: str) -> Path:
     """Make (or reuse) the dataset of ``quality`` in ``domain`` with the bundled behaviour policies."""
     from dmc.benchmark.make import default_path, make_dataset
@@ -63,8 +68,7 @@ def _stage_scores(algo, source, target, hashes, profile, quiet, seed=0) -> tuple
 
     def compute(folder: Path) -> dict:
         w = compute_scores(algo, source, target, profile, seed)
-        with atomic_path(folder / "scores.npy") as tmp, open(tmp, "wb") as f:
-            np.save(f, w)  # a file object: np.save(path) would append ".npy" to the temp name
+        _save_npy(folder / "scores.npy", w)
         return {"n": len(w), "mean": float(w.mean())}
 
     folder, _, hit = cached_stage("scores", config, {"source": hashes["source"], "target": hashes["target"]}, compute)
@@ -87,8 +91,7 @@ def _stage_diffusion(algo, source, scores, hashes, profile, seed, quiet,
                                       checkpoint=folder / "model.msgpack", quiet=quiet,
                                       **profile.diffusion_overrides)
         write_hdf5(synth, folder / "synthetic.hdf5")
-        with atomic_path(folder / "synthetic_scores.npy") as tmp, open(tmp, "wb") as f:
-            np.save(f, np.asarray(y, np.float32))
+        _save_npy(folder / "synthetic_scores.npy", np.asarray(y, np.float32))
         return {"n": len(synth)}
 
     inputs = {"source": hashes["source"], "scores": hashes["scores"]} if data == "source" else {data: hashes[data]}
@@ -143,12 +146,12 @@ def run(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cp
     if a.diffusion and a.diffusion_data == "target":  # the 'upsample target' ablation
         t0 = time.time()
         synth, _ = _stage_diffusion(a, tar, np.ones(len(tar), np.float32), hashes, p, seed, quiet, data="target")
-        train_tar = concatenate([tar.replace(qpos=None, qvel=None), synth])
+        train_tar = concatenate([tar, synth])
         seconds["diffusion"] = time.time() - t0
     elif a.diffusion:
         t0 = time.time()
         synth, synth_scores = _stage_diffusion(a, src, scores, hashes, p, seed, quiet)
-        train_src = concatenate([src.replace(qpos=None, qvel=None), synth])
+        train_src = concatenate([src, synth])
         train_scores = np.concatenate([scores, synth_scores]).astype(np.float32)
         seconds["diffusion"] = time.time() - t0
 
@@ -157,7 +160,7 @@ def run(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cp
     lam = a.lambda_for(t.shift)
     if lam > 0:
         if a.prior_data == "mix":  # BOSA's behaviour model of source ∪ target
-            mix = concatenate([src.replace(qpos=None, qvel=None), tar.replace(qpos=None, qvel=None)])
+            mix = concatenate([src, tar])
             cvae_model, cvae_params = _stage_prior(mix, {"target": f"{hashes['source']}+{hashes['target']}"},
                                                    p, seed, quiet)
         else:
