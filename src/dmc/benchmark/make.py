@@ -39,14 +39,12 @@ def default_path(domain: str, quality: str, seed: int, size: int | None, episode
     return dmc_home() / "datasets" / f"{domain}-{quality}-{amount}-s{seed}.hdf5"
 
 
-def _policy(domain, which: str):
-    if which == "random":
-        return random_policy(get_domain(domain).action_dim), "random"
-    return load_policy(domain, which), f"{get_domain(domain).name}/{which}"
+def _policy_id(domain, which: str) -> str:
+    return "random" if which == "random" else f"{get_domain(domain).name}/{which}"
 
 
 def _collect(domain, which, size, episodes, seed):
-    policy, _ = _policy(domain, which)
+    policy = random_policy(get_domain(domain).action_dim) if which == "random" else load_policy(domain, which)
     return rollout(domain, policy, size=size, episodes=episodes, seed=seed, num_envs=1 if episodes else NUM_ENVS)
 
 
@@ -58,7 +56,7 @@ def collect(domain: str, quality: str, size: int | None, episodes: int | None, s
     """Roll out ``quality`` in ``domain``; returns (transitions, policy ids)."""
     d = get_domain(domain)
     if quality in ("random", "medium", "expert"):
-        return _collect(d, quality, size, episodes, seed), [_policy(d, quality)[1]]
+        return _collect(d, quality, size, episodes, seed), [_policy_id(d, quality)]
     if quality == "medium-expert":
         if size is not None:
             a, b = _split(size, 2)
@@ -66,7 +64,7 @@ def collect(domain: str, quality: str, size: int | None, episodes: int | None, s
         else:
             n_med = round(episodes * 2 / 5)
             parts = [_collect(d, "medium", None, n_med, seed), _collect(d, "expert", None, episodes - n_med, seed + 1)]
-        return concatenate(parts), [_policy(d, "medium")[1], _policy(d, "expert")[1]]
+        return concatenate(parts), [_policy_id(d, "medium"), _policy_id(d, "expert")]
     # medium-replay: equal shares of the checkpoint sequence, in training order
     seq = replay_sequence(d.name)
     if not seq:
@@ -76,7 +74,7 @@ def collect(domain: str, quality: str, size: int | None, episodes: int | None, s
     else:
         shares = [(n, None) for n in _split(size, len(seq))]
     parts = [_collect(d, w, n, e, seed + i) for i, (w, (n, e)) in enumerate(zip(seq, shares)) if (n or e)]
-    return concatenate(parts), [_policy(d, w)[1] for w in seq]
+    return concatenate(parts), [_policy_id(d, w) for w in seq]
 
 
 def make_dataset(domain: str, quality: str, size: int | None = None, episodes: int | None = None,
