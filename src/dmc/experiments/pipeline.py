@@ -117,10 +117,31 @@ def _stage_prior(target, hashes, profile, seed, quiet):
     return model, serialization.from_bytes(template, (folder / "cvae.msgpack").read_bytes())
 
 
+def score_histograms(scores: np.ndarray, synthetic: np.ndarray | None, estimator: str | None,
+                     bins: int = 40) -> dict | None:
+    """Counts of the source scores (and of the synthetic samples' condition values) on shared bins:
+    small enough for a result record, enough for the report's Figs. 1/2/5-style histograms."""
+    if estimator is None:
+        return None
+    both = scores if synthetic is None else np.concatenate([scores, synthetic])
+    lo, hi = float(both.min()), float(both.max())
+    edges = np.linspace(lo, hi if hi > lo else lo + 1.0, bins + 1)
+    out = {"edges": edges.tolist(), "source": np.histogram(scores, edges)[0].tolist(),
+           "label": f"{estimator} score of each source transition"}
+    if synthetic is not None:
+        out["synthetic"] = np.histogram(synthetic, edges)[0].tolist()
+        out["synthetic_label"] = "condition value y of each synthetic sample (χ-th source percentile, χ ~ U[κ, 100])"
+    return out
+
+
 def run(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cpu", seed: int = 0,
         source: "str | Path | None" = None, target: "str | Path | None" = None,
-        runs_dir: "str | Path" = "runs", name: str | None = None, quiet: bool = False) -> dict:
-    """Run one experiment end to end and return its summary (also written to ``runs/<name>/result.json``)."""
+        runs_dir: "str | Path" = "runs", name: str | None = None, quiet: bool = False, wandb: bool = False) -> dict:
+    """Run one experiment end to end and return its summary (also written to ``runs/<name>/result.json``).
+
+    Evaluations are logged as TensorBoard scalars under ``runs/<name>/tb/`` and, with ``wandb``, to W&B."""
+    from dmc.experiments.tracking import Tracker
+
     t = parse_task(task) if isinstance(task, str) else task
     a = get_algo(algo)
     p = get_run_profile(profile)
@@ -143,6 +164,7 @@ def run(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cp
     seconds["scores"] = time.time() - t0
 
     train_src, train_scores, train_tar = src, scores, tar
+    synth_scores = None
     if a.diffusion and a.diffusion_data == "target":  # the 'upsample target' ablation
         t0 = time.time()
         synth, _ = _stage_diffusion(a, tar, np.ones(len(tar), np.float32), hashes, p, seed, quiet, data="target")
@@ -173,8 +195,13 @@ def run(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cp
     tcfg = TrainConfig(steps=p.iql_steps, eval_every=p.eval_every, eval_episodes=p.eval_episodes, seed=seed)
     _say(quiet, f"[train] {a.name} ({a.learner}): {p.iql_steps} steps, evaluation every {p.eval_every} "
                 f"in {t.target_domain}")
-    res = train_offline(state, update, train_src, train_scores, train_tar, t.target_domain, a.treatment, tcfg, out,
-                        quiet)
+    tracker = Tracker(out, name, {"task": t.name, "algo": a.name, "seed": seed, "profile": p.name,
+                                  "budgets": p.budgets()}, wandb=wandb)
+    try:
+        res = train_offline(state, update, train_src, train_scores, train_tar, t.target_domain, a.treatment, tcfg,
+                            out, quiet, on_eval=tracker.log)
+    finally:
+        tracker.close()
     seconds["train"] = time.time() - t0
 
     record = {
@@ -183,6 +210,7 @@ def run(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cp
         "normalized_score": res["normalized_score"],
         "curve": [{"step": r["step"], "normalized": r["normalized"], "return_mean": r["return_mean"]}
                   for r in res["curve"]],
+        "score_histograms": score_histograms(scores, synth_scores, a.estimator),
         "stage_seconds": seconds, "inputs": hashes, "source_file": str(src_path), "target_file": str(tar_path),
         "dmc_version": __version__,
     }

@@ -92,11 +92,13 @@ def train_offline(
     cfg: TrainConfig,
     out: "str | Path",
     quiet: bool = False,
+    on_eval: Callable[[dict], None] | None = None,
 ) -> dict:
     """Train from ``state`` (or resume from ``out/checkpoint.msgpack``); return the summary.
 
     The summary has ``normalized_score: {last, best}`` and the learning ``curve`` (one row per
-    evaluation: step, return mean/std, normalized score, mean losses of the chunk).
+    evaluation: step, return mean/std, normalized score, mean losses of the chunk). ``on_eval(row)``
+    is called with each new row once it is checkpointed (logging; not called for resumed rows).
     """
     from tqdm import tqdm
 
@@ -123,6 +125,8 @@ def train_offline(
         curve.append({"step": done, **ev, **{k: float(v) for k, v in metrics.items()},
                       "seconds": time.time() - t0})
         _save(ckpt, state, curve)
+        if on_eval is not None:
+            on_eval(curve[-1])
         bar.update(cfg.eval_every)
         bar.set_postfix(score=f"{ev['normalized']:.1f}")
     bar.close()

@@ -1,0 +1,29 @@
+"""``dmc report``: tables, figures and an HTML page from run records (sweeps, run folders, results/)."""
+
+from __future__ import annotations
+
+from dmc.commands import print_json
+
+
+def register(sub) -> None:
+    p = sub.add_parser("report", help="tables (CSV, Markdown, LaTeX), figures and an HTML page from run records")
+    p.add_argument("paths", nargs="+", metavar="PATH",
+                   help="a folder (searched recursively for result.json, *.jsonl, *.json), a .jsonl or a .json file")
+    p.add_argument("--out", default="report", help="folder for the report (default report/)")
+    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=report_cmd)
+
+
+def report_cmd(args) -> int:
+    from dmc.experiments.report import write_report
+
+    written = write_report(args.paths, args.out, quiet=args.quiet or args.json)
+    if args.json:
+        print_json(written)
+        return 0
+    for key in ("csv", "md", "tex", "html"):
+        print(written[key])
+    for path in written["figures"]:
+        print(path)
+    return 0

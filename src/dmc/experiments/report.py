@@ -1,0 +1,461 @@
+"""Tables (CSV, Markdown, LaTeX), figures and one HTML page from run records: ``dmc report``.
+
+Run records come from places that overlap: a sweep's ``results.jsonl`` (one line per run, failed
+runs included), each run's ``<run>/result.json`` and the committed ``results/*.json``. They are
+merged by (task, algo, profile, seed), later files winning, so pointing the report at a sweep
+folder and at ``results/`` together counts each run once. The tables follow the paper's layout
+(Table 1 gravity, Table 5 kinematic): source × target rows, algorithm columns, mean ± std over
+seeds, the best per row in bold, a total row. Profiles are never mixed in one table: a demo-profile
+score and a paper-profile score are different experiments, and a sum over both would mean nothing.
+"""
+
+from __future__ import annotations
+
+import csv
+import html
+import io
+import json
+import os
+import re
+import warnings
+from functools import lru_cache
+from itertools import groupby
+from pathlib import Path
+
+import numpy as np
+
+from dmc.errors import DmcError
+from dmc.experiments.tasks import SHORT_OF, parse_task
+from dmc.paths import write_text_atomic
+
+ALGO_ORDER = ("iql", "dara", "bosa", "srpo", "igdf", "otdf", "dmc")  # the paper's column order
+DISPLAY = {"iql": "IQL", "dara": "DARA", "bosa": "BOSA", "srpo": "SRPO", "igdf": "IGDF", "otdf": "OTDF", "dmc": "DmC"}
+ROBOT_SHORT = {"ant": "Ant", "halfcheetah": "Half", "hopper": "Hopp", "walker2d": "Walker"}
+SOURCE_ORDER = ("m", "me", "mr", "r", "e")  # the paper's row order; r and e are not in its tables
+TARGET_ORDER = ("m", "me", "e", "r", "mr")
+SHIFT_ORDER = ("gravity", "kinematic")
+VARIANTS = ("last", "best")
+ESTIMATOR_KEYS = {"estimator", "spearman", "auroc", "domain"}
+CSV_FIELDS = ["profile", "task", "shift", "algo", "n_seeds", "seeds", "last_mean", "last_std", "best_mean", "best_std"]
+ABBREVIATIONS = "Half=Halfcheetah, Hopp=Hopper, m=medium, me=medium-expert, mr=medium-replay, e=expert"
+
+
+# ---- reading ---------------------------------------------------------------------------------------
+
+
+def _key(rec: dict) -> tuple:
+    return (rec.get("task"), rec.get("algo"), rec.get("profile", "unknown"), rec.get("seed"))
+
+
+def _is_failed(obj) -> bool:
+    return isinstance(obj, dict) and obj.get("status") == "failed"
+
+
+def _is_run(obj) -> bool:
+    ns = obj.get("normalized_score") if isinstance(obj, dict) else None
+    return isinstance(ns, dict) and {"last", "best"} <= ns.keys() and {"task", "algo", "seed"} <= obj.keys()
+
+
+def _estimator_rows(obj) -> list[dict] | None:
+    """The rows of an estimator-vs-oracle file (a bare list of rows, or {"kind": "estimator-oracle", "rows"})."""
+    if isinstance(obj, dict) and obj.get("kind") == "estimator-oracle":
+        obj = obj.get("rows")
+    if isinstance(obj, list) and obj and all(isinstance(r, dict) and ESTIMATOR_KEYS <= r.keys() for r in obj):
+        return obj
+    return None
+
+
+def _files(path: Path) -> list[Path]:
+    """A file as given; a folder's .json/.jsonl files, recursively, in path order.
+
+    Hidden entries (``.venv``, ``.git``, the atomic writers' ``.name.tmp``) and W&B's ``wandb/``
+    folders (its own JSON, possibly mid-write) are skipped: they hold no run records.
+    """
+    if not path.exists():
+        raise DmcError(f"{path}: no such file or folder")
+    if not path.is_dir():
+        return [path]
+    found = []
+    for root, dirs, names in os.walk(path):
+        dirs[:] = [d for d in dirs if not d.startswith(".") and d != "wandb"]
+        found += [Path(root) / n for n in names if n.endswith((".json", ".jsonl")) and not n.startswith(".")]
+    return sorted(found)
+
+
+def _read(path: Path) -> list[tuple[object, str]]:
+    """The JSON values in a file, each with where it came from ("file" or "file:line")."""
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise DmcError(f"{path}: cannot read ({e})") from None
+    if path.suffix != ".jsonl":
+        try:
+            return [(json.loads(text), str(path))]
+        except json.JSONDecodeError as e:
+            raise DmcError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from None
+    values, lines = [], text.split("\n")
+    for i, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            values.append((json.loads(line), f"{path}:{i}"))
+        except json.JSONDecodeError as e:
+            if i == len(lines):  # no newline after it: a writer killed mid-line, not a corrupt file
+                warnings.warn(f"{path}, line {i}: skipped a torn final line (a run killed mid-write?)", stacklevel=3)
+            else:
+                raise DmcError(f"{path}, line {i}: not valid JSON ({e.msg})") from None
+    return values
+
+
+def load_records(paths) -> tuple[list[dict], list[dict], list[dict]]:
+    """Run records, estimator rows and failed-run lines from files and folders: ``(runs, estimators, failed)``.
+
+    ``paths`` mixes folders (searched recursively for ``*.json`` and ``*.jsonl``), ``.jsonl`` and
+    ``.json`` files. Runs are deduplicated by (task, algo, profile, seed): a later file (argument
+    order, then path order inside a folder, then line order) overrides an earlier one. A failed
+    line is kept only while no successful record of the same run exists, so a rerun that worked
+    clears it. Estimator rows are deduplicated by (domain, estimator). Every returned dict carries
+    ``"_from"``, the file (and line) it was read from. JSON that is neither (curve rows in
+    ``metrics.jsonl``, configs) is ignored in folders and JSONL files, and an error in a named .json.
+    """
+    paths = [paths] if isinstance(paths, (str, os.PathLike)) else list(paths)
+    runs, failed, estimators = {}, {}, {}
+    for arg in map(Path, paths):
+        for f in _files(arg):
+            for obj, where in _read(f):
+                if _is_failed(obj):
+                    failed[_key(obj)] = {**obj, "_from": where}
+                elif _is_run(obj):
+                    runs[_key(obj)] = {**obj, "_from": where}
+                elif (rows := _estimator_rows(obj)) is not None:
+                    for r in rows:
+                        estimators[(r["domain"], r["estimator"])] = {**r, "_from": where}
+                elif f == arg and f.suffix != ".jsonl":
+                    raise DmcError(f"{f}: neither a run record (keys task, algo, seed, normalized_score.last/best) "
+                                   "nor estimator rows (keys estimator, spearman, auroc, domain)")
+    if not (runs or failed or estimators):
+        raise DmcError("no run records or estimator rows in " + ", ".join(map(str, paths))
+                       + " (folders are searched recursively for result.json, *.jsonl and *.json)")
+    return list(runs.values()), list(estimators.values()), [r for k, r in failed.items() if k not in runs]
+
+
+# ---- summarising -----------------------------------------------------------------------------------
+
+
+@lru_cache(maxsize=None)
+def _task_info(task: str) -> dict:
+    """Shift, the paper's row labels ("Hopp-m", "me") and sort key; a name parse_task rejects sorts last."""
+    try:
+        t = parse_task(task)
+    except DmcError:
+        return {"shift": "other", "source": task, "target": "", "order": (1, task)}
+    sq, tq = SHORT_OF[t.source_quality], SHORT_OF[t.target_quality]
+    robot = ROBOT_SHORT.get(t.robot, t.robot)
+    return {"shift": t.shift, "source": f"{robot}-{sq}", "target": tq,
+            "order": (0, robot, SOURCE_ORDER.index(sq), TARGET_ORDER.index(tq))}
+
+
+def _algo_key(algo: str) -> tuple:
+    return (0, ALGO_ORDER.index(algo), "") if algo in ALGO_ORDER else (1, 0, algo)
+
+
+def _shift_key(shift: str) -> tuple:
+    return (SHIFT_ORDER.index(shift), "") if shift in SHIFT_ORDER else (len(SHIFT_ORDER), shift)
+
+
+def _seed_key(seed) -> tuple:
+    return (0, seed, "") if isinstance(seed, int) else (1, 0, str(seed))
+
+
+def summarize(runs: list[dict]) -> list[dict]:
+    """One row per (profile, task, algo), in table order: the seeds, and mean ± population std (ddof=0)
+    of the last and best normalized scores. These are the rows of results.csv."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in runs:
+        groups.setdefault((r.get("profile", "unknown"), r["task"], r["algo"]), []).append(r)
+    order = sorted(groups, key=lambda k: (k[0], _shift_key(_task_info(k[1])["shift"]), _task_info(k[1])["order"],
+                                          _algo_key(k[2])))
+    rows = []
+    for profile, task, algo in order:
+        recs = sorted(groups[profile, task, algo], key=lambda r: _seed_key(r["seed"]))
+        row = {"profile": profile, "task": task, "shift": _task_info(task)["shift"], "algo": algo,
+               "n_seeds": len(recs), "seeds": ";".join(str(r["seed"]) for r in recs)}
+        for v in VARIANTS:
+            x = np.array([float(r["normalized_score"][v]) for r in recs])
+            row[f"{v}_mean"], row[f"{v}_std"] = float(x.mean()), float(x.std())
+        rows.append(row)
+    return rows
+
+
+def _tables(summary: list[dict]) -> list[dict]:
+    """The paper-layout tables as data the renderers share: one per (profile, shift, variant).
+
+    The total is a sum of per-task means, so it only compares algorithms fairly over tasks where
+    every one of them has a result; other tasks still get their row but stay out of the total.
+    """
+    tables = []
+    for (profile, shift), group in groupby(summary, key=lambda r: (r["profile"], r["shift"])):
+        group = list(group)
+        algos = sorted({r["algo"] for r in group}, key=_algo_key)
+        tasks = list(dict.fromkeys(r["task"] for r in group))  # summary is already in row order
+        cell = {(r["task"], r["algo"]): r for r in group}
+        complete = [t for t in tasks if all((t, a) in cell for a in algos)]
+        seeds = {r["n_seeds"] for r in group}
+        n_seeds = seeds.pop() if len(seeds) == 1 else None  # None: the count differs, so each cell shows its n
+        for v in VARIANTS:
+            rows = []
+            for t in tasks:
+                cells = {a: (cell[t, a][f"{v}_mean"], cell[t, a][f"{v}_std"], cell[t, a]["n_seeds"])
+                         for a in algos if (t, a) in cell}
+                top = max(m for m, _, _ in cells.values())
+                rows.append({"task": t, "source": _task_info(t)["source"], "target": _task_info(t)["target"],
+                             "cells": cells, "bold": {a for a, (m, _, _) in cells.items() if m == top}})
+            totals = {a: sum(cell[t, a][f"{v}_mean"] for t in complete) for a in algos} if complete else {}
+            tables.append({"profile": profile, "shift": shift, "variant": v, "algos": algos, "rows": rows,
+                           "totals": totals, "n_complete": len(complete), "n_tasks": len(tasks),
+                           "seeds": n_seeds})
+    return tables
+
+
+# ---- rendering -------------------------------------------------------------------------------------
+
+
+def _title(t: dict) -> str:
+    return f"Profile {t['profile']}: {t['shift']} shift, {t['variant']} evaluation"
+
+
+def _notes(t: dict, pm: str) -> tuple[str, str]:
+    """The caption (what a cell is) and the footnote (what the total covers) of a table."""
+    over = _n(t["seeds"], "seed") if t["seeds"] else "the seeds (their number n shown in each cell)"
+    caption = (f"Normalized score in the target domain at the {t['variant']} evaluation, mean {pm} std over {over}; "
+               f"std is the population std (ddof=0). The best per row (by mean) is bold.")
+    footnote = (f"Total Score: sum of the per-task means over the {t['n_complete']} of {_n(t['n_tasks'], 'task')} "
+                "where every algorithm shown has a result.")
+    return caption, footnote
+
+
+def _n(count: int, word: str) -> str:
+    return f"{count} {word}{'' if count == 1 else 's'}"
+
+
+def _grid(t: dict, pm: str, bold, esc, missing: str = "–") -> tuple[list[str], list[list[str]], list[str] | None]:
+    """Header, body and total row of a table as strings, in one markup (``pm``, ``bold``, ``esc``)."""
+    header = ["Source", "Target", *(esc(DISPLAY.get(a, a)) for a in t["algos"])]
+    body = []
+    for row in t["rows"]:
+        cells = []
+        for a in t["algos"]:
+            if a not in row["cells"]:
+                cells.append(missing)
+                continue
+            m, s, n = row["cells"][a]
+            text = f"{m:.1f}{pm}{s:.1f}" + ("" if t["seeds"] else f" (n={n})")
+            cells.append(bold(text) if a in row["bold"] else text)
+        body.append([esc(row["source"]), esc(row["target"]), *cells])
+    total = None
+    if t["totals"]:
+        top = max(t["totals"].values())
+        total = ["Total Score", "", *(bold(f"{x:.1f}") if x == top else f"{x:.1f}" for x in t["totals"].values())]
+    return header, body, total
+
+
+def _md_esc(s) -> str:
+    return str(s).replace("|", "\\|").replace("\n", " ")
+
+
+def _md_rows(header: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|",
+            *("| " + " | ".join(r) + " |" for r in rows)]
+
+
+def _tex_esc(s) -> str:
+    return re.sub(r"([&%$#_{}])", r"\\\1", str(s))
+
+
+def _markdown(tables, estimators, failed, runs, paths, figures) -> str:
+    profiles = sorted({r.get("profile", "unknown") for r in runs})
+    lines = ["# dmc report", "",
+             f"{_n(len(runs), 'run')} ({_n(len({r['task'] for r in runs}), 'task')}, "
+             f"{_n(len({r['algo'] for r in runs}), 'algorithm')}, "
+             f"profiles: {', '.join(profiles) or 'none'}) read from {', '.join(map(str, paths))}. "
+             f"{_n(len(failed), 'failed run')} skipped" + (" (listed under 'Failed runs')." if failed else "."),
+             f"Rows: {ABBREVIATIONS}.", ""]
+    profile = None
+    for t in tables:
+        if t["profile"] != profile:
+            profile = t["profile"]
+            lines += [f"## Profile {profile}", ""]
+        caption, footnote = _notes(t, "±")
+        header, body, total = _grid(t, "±", lambda s: f"**{s}**", _md_esc)
+        lines += [f"### {_title(t)}", "", caption, ""]
+        lines += _md_rows(header, body + ([[f"{total[0]}¹", *total[1:]]] if total else [])) + [""]
+        lines += [f"¹ {footnote}", ""]
+    if estimators:
+        lines += ["## Gap estimators vs the simulator oracle", "",
+                  "Spearman correlation of each estimator's gap score with the simulator-oracle gap, and its "
+                  "AUROC at flagging the transitions with the largest oracle gap.", ""]
+        lines += _md_rows(["Domain", "Estimator", "Spearman", "AUROC", "Used by", "N source", "N target"],
+                          [[_md_esc(c) for c in _estimator_cells(r)] for r in estimators]) + [""]
+    if failed:
+        lines += [f"## Failed runs ({len(failed)})", ""]
+        lines += _md_rows(["Task", "Algo", "Profile", "Seed", "Error", "From"],
+                          [[_md_esc(c) for c in _failed_cells(r)] for r in failed]) + [""]
+    if figures:
+        lines += ["## Figures", "", *(f"- [{cap}]({p})" for _, cap, p in figures), ""]
+    return "\n".join(lines)
+
+
+def _estimator_cells(r: dict) -> list[str]:
+    used = r.get("used_by", "")
+    used = ", ".join(map(str, used)) if isinstance(used, (list, tuple)) else str(used)
+    return [str(r["domain"]), str(r["estimator"]), f"{float(r['spearman']):.3f}", f"{float(r['auroc']):.3f}", used,
+            str(r.get("n_source", "")), str(r.get("n_target", ""))]
+
+
+def _failed_cells(r: dict) -> list[str]:
+    error = str(r.get("error", "")).strip().splitlines()
+    return [str(r.get("task", "?")), str(r.get("algo", "?")), str(r.get("profile", "unknown")), str(r.get("seed", "?")),
+            (error[-1][:200] if error else ""), str(r["_from"])]
+
+
+def _latex(tables) -> str:
+    out = ["% dmc report: the paper-layout tables (needs \\usepackage{booktabs})", ""]
+    for t in tables:
+        caption, footnote = _notes(t, "$\\pm$")
+        header, body, total = _grid(t, "$\\pm$", lambda s: f"\\textbf{{{s}}}", _tex_esc, missing="--")
+        label = re.sub(r"[^A-Za-z0-9]+", "-", f"{t['profile']}-{t['shift']}-{t['variant']}")
+        out += ["\\begin{table}[t]", "\\centering",
+                f"\\caption{{{_tex_esc(_title(t))}. {caption} {footnote} {ABBREVIATIONS}.}}",
+                f"\\label{{tab:{label}}}", f"\\begin{{tabular}}{{@{{}}ll|{'l' * len(t['algos'])}@{{}}}}", "\\toprule",
+                " & ".join(header) + " \\\\ \\midrule"]
+        out += [" & ".join(r) + " \\\\" for r in body]
+        if total:
+            out += ["\\midrule", " & ".join(total) + " \\\\ \\bottomrule"]
+        else:
+            out += ["\\bottomrule"]
+        out += ["\\end{tabular}", "\\end{table}", ""]
+    return "\n".join(out)
+
+
+def _html_table(header, rows, total=None) -> str:
+    th = "".join(f"<th>{h}</th>" for h in header)
+    trs = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in rows)
+    if total:
+        trs += '<tr class="total">' + "".join(f"<td>{c}</td>" for c in total) + "</tr>"
+    return f"<table><thead><tr>{th}</tr></thead><tbody>{trs}</tbody></table>"
+
+
+def _html_figures(figs, out: Path) -> str:
+    return "".join(f'<figure><img src="{html.escape(Path(p).relative_to(out).as_posix())}" alt="{html.escape(cap)}">'
+                   f"<figcaption>{html.escape(cap)}</figcaption></figure>" for cap, p in figs)
+
+
+_CSS = ("body{font-family:system-ui,sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}"
+        "table{border-collapse:collapse;margin:.5em 0;font-size:14px}th,td{padding:2px 10px;text-align:right}"
+        "th{border-bottom:1px solid #000}td:nth-child(-n+2),th:nth-child(-n+2){text-align:left}"
+        "tr.total td{border-top:1px solid #000}p.note{font-size:13px;color:#555;max-width:60em}"
+        "figure{display:inline-block;margin:.5em;vertical-align:top}img{max-width:560px}"
+        "figcaption{font-size:12px;color:#555}")
+
+
+def _html(tables, estimators, failed, runs, figures, out: Path) -> str:
+    esc = html.escape
+    parts = [f"<!doctype html><html lang='en'><head><meta charset='utf-8'><title>dmc report</title>"
+             f"<style>{_CSS}</style></head><body><h1>dmc report</h1>",
+             f"<p>{_n(len(runs), 'run')}, {_n(len(failed), 'failed run')} skipped. Rows: {esc(ABBREVIATIONS)}.</p>"]
+    by_section: dict[str, list] = {}
+    for section, cap, p in figures:
+        by_section.setdefault(section, []).append((cap, p))
+    for profile, group in groupby(tables, key=lambda t: t["profile"]):
+        parts.append(f"<h2>Profile {esc(profile)}</h2>")
+        for t in group:
+            caption, footnote = _notes(t, "±")
+            header, body, total = _grid(t, "±", lambda s: f"<b>{s}</b>", esc)
+            parts += [f"<h3>{esc(_title(t))}</h3>", f"<p class='note'>{esc(caption)}</p>",
+                      _html_table(header, body, total), f"<p class='note'>{esc(footnote)}</p>"]
+        parts.append(_html_figures(by_section.get(profile, []), out))
+    if estimators:
+        parts += ["<h2>Gap estimators vs the simulator oracle</h2>",
+                  _html_table(["Domain", "Estimator", "Spearman", "AUROC", "Used by", "N source", "N target"],
+                              [[esc(c) for c in _estimator_cells(r)] for r in estimators]),
+                  _html_figures(by_section.get("estimators", []), out)]
+    if failed:
+        parts += [f"<h2>Failed runs ({len(failed)})</h2>",
+                  _html_table(["Task", "Algo", "Profile", "Seed", "Error", "From"],
+                              [[esc(c) for c in _failed_cells(r)] for r in failed])]
+    return "\n".join(parts + ["</body></html>", ""])
+
+
+# ---- figures and the whole report ------------------------------------------------------------------
+
+
+def _slug(*parts) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", "-".join(map(str, parts)))
+
+
+def _figure_jobs(runs, estimators, tables, figdir: Path) -> list[tuple]:
+    """What to draw, as (section, caption, path, function, args); drawing is left to the caller's loop."""
+    from dmc.experiments import figures as F
+
+    jobs = []
+    for (profile, shift), pair in groupby(tables, key=lambda t: (t["profile"], t["shift"])):
+        last, best = list(pair)
+        if last["totals"]:
+            totals = {DISPLAY.get(a, a): {"last": last["totals"][a], "best": best["totals"][a]} for a in last["algos"]}
+            cap = f"{profile}: {shift} shift, total score over {_n(last['n_complete'], 'task')}"
+            jobs.append((profile, cap, figdir / f"{_slug(profile, shift)}-totals.png", F.total_bars, (totals,)))
+    groups: dict[tuple, list[dict]] = {}
+    for r in runs:
+        groups.setdefault((r.get("profile", "unknown"), r["task"]), []).append(r)
+    for (profile, task) in sorted(groups, key=lambda k: (k[0], _shift_key(_task_info(k[1])["shift"]),
+                                                          _task_info(k[1])["order"])):
+        by_algo: dict[str, list[dict]] = {}
+        for r in sorted(groups[profile, task], key=lambda r: (_algo_key(r["algo"]), _seed_key(r["seed"]))):
+            by_algo.setdefault(r["algo"], []).append(r)
+        if any(r.get("curve") for recs in by_algo.values() for r in recs):
+            labelled = {DISPLAY.get(a, a): recs for a, recs in by_algo.items()}
+            jobs.append((profile, f"{profile}: {task} learning curves", figdir / f"{_slug(profile, task)}-curves.png",
+                         F.mean_learning_curves, (labelled,)))
+        for algo, recs in by_algo.items():
+            rec = next((r for r in recs if isinstance(r.get("score_histograms"), dict)), None)
+            if rec is not None:
+                cap = f"{profile}: {task} {DISPLAY.get(algo, algo)} scores (seed {rec['seed']})"
+                jobs.append((profile, cap, figdir / f"{_slug(profile, task, algo)}-hist.png", F.score_histograms,
+                             (rec["score_histograms"],), rec["_from"]))
+    for domain, rows in groupby(sorted(estimators, key=lambda r: str(r["domain"])), key=lambda r: str(r["domain"])):
+        jobs.append(("estimators", f"{domain}: gap estimators vs the oracle",
+                     figdir / f"estimators-{_slug(domain)}.png", F.estimator_bars, (list(rows),)))
+    return jobs
+
+
+def write_report(paths, out: "str | os.PathLike" = "report", quiet: bool = True) -> dict:
+    """Read records from ``paths`` and write results.csv/.md/.tex, the figures (PNG) and index.html under ``out``.
+
+    Returns the paths written: {"csv", "md", "tex", "html": str, "figures": [str, ...]}.
+    """
+    from tqdm import tqdm
+
+    paths = [paths] if isinstance(paths, (str, os.PathLike)) else list(paths)
+    runs, estimators, failed = load_records(paths)
+    out = Path(out)
+    summary = summarize(runs)
+    tables = _tables(summary)
+    figures = []
+    for section, cap, path, draw, args, *where in tqdm(_figure_jobs(runs, estimators, tables, out / "figures"),
+                                                       desc="figures", disable=quiet):
+        try:
+            figures.append((section, cap, str(draw(*args, path, cap))))
+        except (KeyError, ValueError, TypeError) as e:
+            raise DmcError(f"{where[0] if where else path.name}: cannot draw {cap!r} ({type(e).__name__}: {e})") from e
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=CSV_FIELDS, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(summary)
+    written = {"csv": out / "results.csv", "md": out / "results.md", "tex": out / "results.tex",
+               "html": out / "index.html"}
+    rel = [(s, c, Path(p).relative_to(out).as_posix()) for s, c, p in figures]
+    write_text_atomic(written["csv"], buf.getvalue())
+    write_text_atomic(written["md"], _markdown(tables, estimators, failed, runs, paths, rel))
+    write_text_atomic(written["tex"], _latex(tables))
+    write_text_atomic(written["html"], _html(tables, estimators, failed, runs, figures, out))
+    return {**{k: str(v) for k, v in written.items()}, "figures": [p for _, _, p in figures]}

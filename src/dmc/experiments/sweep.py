@@ -1,0 +1,352 @@
+"""Sweeps: a grid of (task, algo, seed) runs of ``pipeline.run``, locally or on Ray.
+
+Every run lives in ``<out>/runs/<name>/`` and is resumable there (stages are cached by content,
+training resumes from its checkpoint), so rerunning a sweep skips what finished and continues
+what was interrupted. Finished runs are appended to ``<out>/results.jsonl``, one record a line;
+a run that fails twice (the retry) gets a ``"status": "failed"`` line and the sweep goes on.
+
+The local backend starts one fresh process per run (``spawn``): a run that crashes the
+interpreter (or is killed for memory) cannot take the others down, and each process pins JAX to
+``threads`` threads so that ``cores // threads`` runs share the machine without oversubscribing it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import multiprocessing as mp
+import os
+import sys
+import time
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+
+from dmc.errors import DmcError
+from dmc.paths import write_text_atomic
+
+BACKENDS = ("local", "ray")
+DEFAULT_RUNNER = "dmc.experiments.pipeline:run"
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    tasks: tuple[str, ...]
+    algos: tuple[str, ...]
+    seeds: tuple[int, ...] = (0,)
+    profile: str = "cpu"
+    overrides: tuple[str, ...] = ()  # ``--set FIELD=VALUE`` items, applied to every run
+    out: str = "sweeps/sweep"
+    backend: str = "local"
+    address: str | None = None  # Ray cluster address (None: start a local Ray)
+    workers: int | None = None  # concurrent runs (None: cores // threads)
+    threads: int = 1  # CPU threads per run
+    retries: int = 1
+    wandb: bool = False
+    runner: str = DEFAULT_RUNNER  # "module:function" with pipeline.run's signature, run for every job
+
+
+@dataclass(frozen=True)
+class Job:
+    task: str
+    algo: str
+    seed: int
+    profile: str
+    overrides: tuple[str, ...]
+    runs_dir: str
+    wandb: bool = False
+    runner: str = DEFAULT_RUNNER
+
+    @property
+    def name(self) -> str:
+        return f"{self.task}-{self.algo}-{self.profile}-s{self.seed}"
+
+    @property
+    def folder(self) -> Path:
+        return Path(self.runs_dir) / self.name
+
+
+def _as_tuple(value, key: str, source: str, kind=str) -> tuple:
+    if isinstance(value, str):
+        value = [v for v in value.split(",") if v.strip()]
+    if isinstance(value, (int, float)) and kind is int:
+        value = [value]
+    if not isinstance(value, (list, tuple)) or not value:
+        raise DmcError(f"{source}: {key!r} must be a non-empty list or comma-separated string")
+    try:
+        return tuple(kind(v.strip() if isinstance(v, str) else v) for v in value)
+    except (TypeError, ValueError):
+        raise DmcError(f"{source}: {key!r} has a value that is not a valid {kind.__name__}: {value!r}") from None
+
+
+def load_config(path: "str | os.PathLike", **flags) -> SweepSpec:
+    """A sweep from a YAML file (keys: tasks, algos, seeds, profile, set, out, backend, address,
+    workers, threads, retries, wandb); ``flags`` that are not None override the file."""
+    import yaml
+
+    path = Path(path)
+    if not path.exists():
+        raise DmcError(f"sweep config {path} does not exist")
+    try:
+        raw = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise DmcError(f"sweep config {path}: not valid YAML ({e})") from None
+    if not isinstance(raw, dict):
+        raise DmcError(f"sweep config {path}: expected a mapping of keys, got {type(raw).__name__}")
+    raw = {k.replace("-", "_"): v for k, v in raw.items()}
+    if "set" in raw:
+        s = raw.pop("set")
+        raw["overrides"] = [f"{k}={v}" for k, v in s.items()] if isinstance(s, dict) else s
+    return make_spec(str(path), **{**raw, **{k: v for k, v in flags.items() if v is not None}})
+
+
+def make_spec(source: str = "sweep", **kw) -> SweepSpec:
+    """Validate and normalise sweep settings (from a file or flags); ``source`` names them in errors."""
+    fields = {f.name for f in dataclasses.fields(SweepSpec)}
+    bad = sorted(set(kw) - fields)
+    if bad:
+        raise DmcError(f"{source}: unknown key(s) {', '.join(bad)}; expected {', '.join(sorted(fields))}")
+    for key in ("tasks", "algos"):
+        if key not in kw or kw[key] is None:
+            raise DmcError(f"{source}: {key!r} is required")
+    kw["tasks"] = _as_tuple(kw["tasks"], "tasks", source)
+    kw["algos"] = _as_tuple(kw["algos"], "algos", source)
+    if "seeds" in kw:
+        kw["seeds"] = _as_tuple(kw["seeds"], "seeds", source, int)
+    if "overrides" in kw:
+        kw["overrides"] = tuple(kw["overrides"] or ())
+    spec = SweepSpec(**kw)
+    if spec.backend not in BACKENDS:
+        raise DmcError(f"{source}: backend {spec.backend!r}; expected one of {', '.join(BACKENDS)}")
+    for key in ("threads", "retries"):
+        if int(getattr(spec, key)) < (1 if key == "threads" else 0):
+            raise DmcError(f"{source}: {key} must be ≥ {1 if key == 'threads' else 0}")
+    if spec.workers is not None and spec.workers < 1:
+        raise DmcError(f"{source}: workers must be ≥ 1")
+    return spec
+
+
+def plan(spec: SweepSpec) -> list[Job]:
+    """The grid as jobs, validated up front so that a typo fails before hours of compute."""
+    from dmc.experiments.algos import get_algo
+    from dmc.experiments.profiles import get_run_profile, parse_run_overrides
+    from dmc.experiments.tasks import parse_task
+
+    if spec.runner == DEFAULT_RUNNER:  # a custom runner may have its own tasks and algos
+        for t in spec.tasks:
+            parse_task(t)
+        for a in spec.algos:
+            get_algo(a)
+    else:
+        _resolve(spec.runner)
+    get_run_profile(spec.profile, **parse_run_overrides(list(spec.overrides), spec.profile))
+    runs_dir = str(Path(spec.out) / "runs")
+    return [Job(t, a, s, spec.profile, spec.overrides, runs_dir, spec.wandb, spec.runner)
+            for t in spec.tasks for a in spec.algos for s in spec.seeds]
+
+
+def execute(job: Job) -> dict:
+    """Run one job in this process (a worker's body; also what Ray runs); its record also lands in
+    ``<run>/result.json``, the mark of a finished run."""
+    from dmc.experiments.profiles import get_run_profile, parse_run_overrides
+
+    profile = get_run_profile(job.profile, **parse_run_overrides(list(job.overrides), job.profile))
+    record = _resolve(job.runner)(job.task, job.algo, profile, job.seed, runs_dir=job.runs_dir, name=job.name,
+                                  quiet=True, wandb=job.wandb)
+    if not (job.folder / "result.json").exists():
+        write_text_atomic(job.folder / "result.json", json.dumps(record, indent=2, default=float))
+    return record
+
+
+def _resolve(runner: str):
+    import importlib
+
+    module, _, fn = runner.partition(":")
+    try:
+        return getattr(importlib.import_module(module), fn)
+    except (ImportError, AttributeError, ValueError) as e:
+        raise DmcError(f"runner {runner!r}: cannot import it as module:function ({e})") from None
+
+
+def _single_thread_env(threads: int) -> None:
+    """Pin JAX/XLA and BLAS to ``threads`` threads; must run before JAX initialises its backend."""
+    if threads == 1:
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                                   " --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1").strip()
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = str(threads)
+
+
+def _process_main(job: Job, threads: int) -> None:
+    """Entry point of a local worker process: output to the run's log, a traceback to error.txt."""
+    _single_thread_env(threads)
+    job.folder.mkdir(parents=True, exist_ok=True)
+    with open(job.folder / "log.txt", "a") as log:
+        os.dup2(log.fileno(), 1)
+        os.dup2(log.fileno(), 2)
+        try:
+            execute(job)
+        except BaseException:
+            write_text_atomic(job.folder / "error.txt", traceback.format_exc())
+            sys.stdout.flush()
+            os._exit(1)
+    os._exit(0)
+
+
+def _failure(job: Job, code: int | None) -> str:
+    err = job.folder / "error.txt"
+    if err.exists():
+        lines = [ln for ln in err.read_text().strip().splitlines() if ln.strip()]
+        return lines[-1] if lines else "failed"
+    return f"worker exited with code {code}"
+
+
+def _append(path: Path, record: dict) -> None:
+    """One JSON line, flushed and fsynced: a kill can tear only the line being written."""
+    torn = False
+    if path.exists() and path.stat().st_size > 0:
+        with open(path, "rb") as f:
+            f.seek(-1, os.SEEK_END)
+            torn = f.read(1) != b"\n"
+    with open(path, "a") as f:
+        f.write(("\n" if torn else "") + json.dumps(record, default=float) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:
+        return os.cpu_count() or 1
+
+
+def _local(jobs: list[Job], spec: SweepSpec, on_done) -> None:
+    ctx = mp.get_context("spawn")
+    workers = spec.workers or max(1, _cores() // spec.threads)
+    queue = [(job, 0) for job in jobs]  # (job, attempts so far)
+    running: list[tuple[mp.Process, Job, int]] = []
+    try:
+        _schedule(ctx, queue, running, workers, spec, on_done)
+    finally:  # Ctrl-C or an error here: stop the workers; their runs resume on the next sweep
+        for proc, _, _ in running:
+            proc.terminate()
+            proc.join()
+
+
+def _schedule(ctx, queue, running, workers, spec, on_done) -> None:
+    while queue or running:
+        while queue and len(running) < workers:
+            job, tries = queue.pop(0)
+            (job.folder / "error.txt").unlink(missing_ok=True)
+            proc = ctx.Process(target=_process_main, args=(job, spec.threads), name=job.name)
+            proc.start()
+            running.append((proc, job, tries + 1))
+        time.sleep(0.2)
+        for item in list(running):
+            proc, job, tries = item
+            if proc.is_alive():
+                continue
+            proc.join()
+            running.remove(item)
+            ok = proc.exitcode == 0 and (job.folder / "result.json").exists()
+            if ok:
+                on_done(job, json.loads((job.folder / "result.json").read_text()), None, tries)
+            elif tries <= spec.retries:
+                queue.insert(0, (job, tries))
+            else:
+                on_done(job, None, _failure(job, proc.exitcode), tries)
+
+
+def _ray(jobs: list[Job], spec: SweepSpec, on_done) -> None:
+    try:
+        import ray
+    except ImportError:
+        raise DmcError("--backend ray needs Ray: pip install 'dmc[ray]'") from None
+    if not ray.is_initialized():
+        init = {"address": spec.address} if spec.address else {"num_cpus": spec.workers or _cores()}
+        ray.init(ignore_reinit_error=True, log_to_driver=False, include_dashboard=False, **init)
+
+    threads = spec.threads
+
+    @ray.remote(num_cpus=threads, max_retries=0)
+    def remote(job: Job) -> dict:
+        _single_thread_env(threads)
+        return execute(job)
+
+    pending = {remote.remote(job): (job, 1) for job in jobs}
+    while pending:
+        ready, _ = ray.wait(list(pending), num_returns=1)
+        job, tries = pending.pop(ready[0])
+        try:
+            on_done(job, ray.get(ready[0]), None, tries)
+        except Exception as e:  # a failed task: its exception, re-raised by ray.get
+            if tries <= spec.retries:
+                pending[remote.remote(job)] = (job, tries + 1)
+            else:
+                cause = getattr(e, "cause", None) or e
+                on_done(job, None, f"{type(cause).__name__}: {cause}".splitlines()[0], tries)
+
+
+def run_sweep(spec: SweepSpec, quiet: bool = False) -> dict:
+    """Run every job of ``spec`` that has not finished; return a summary of the sweep.
+
+    Summary: ``total``, ``skipped`` (finished before), ``finished``, ``failed`` (list of
+    {name, error, attempts}), ``results`` (the JSONL path), ``seconds``.
+    """
+    from tqdm import tqdm
+
+    jobs = plan(spec)
+    out = Path(spec.out)
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    write_text_atomic(out / "sweep.json", json.dumps(dataclasses.asdict(spec), indent=2))
+    results = out / "results.jsonl"
+    logged = _logged_names(results)
+    todo, skipped = [], 0
+    for job in jobs:
+        res = job.folder / "result.json"
+        if res.exists():
+            skipped += 1
+            if job.name not in logged:  # finished, but killed before its line was appended
+                _append(results, {**json.loads(res.read_text()), "run": job.name})
+        else:
+            todo.append(job)
+    failed: list[dict] = []
+    finished = 0
+    bar = tqdm(total=len(jobs), initial=skipped, disable=quiet, desc="sweep", unit="run")
+    t0 = time.time()
+
+    def on_done(job: Job, record: dict | None, error: str | None, tries: int) -> None:
+        nonlocal finished
+        if record is not None:
+            finished += 1
+            _append(results, {**record, "run": job.name, "attempts": tries})
+            ns = record["normalized_score"]
+            if not quiet:
+                bar.write(f"[sweep] {job.name}: last {ns['last']:.1f}, best {ns['best']:.1f}")
+        else:
+            failed.append({"name": job.name, "error": error, "attempts": tries})
+            _append(results, {"status": "failed", "run": job.name, "task": job.task, "algo": job.algo,
+                              "seed": job.seed, "profile": job.profile, "error": error, "attempts": tries})
+            if not quiet:
+                bar.write(f"[sweep] {job.name} FAILED after {tries} attempt(s): {error}")
+        bar.update(1)
+
+    if todo:
+        (_local if spec.backend == "local" else _ray)(todo, spec, on_done)
+    bar.close()
+    return {"total": len(jobs), "skipped": skipped, "finished": finished, "failed": failed,
+            "results": str(results), "seconds": time.time() - t0}
+
+
+def _logged_names(path: Path) -> set[str]:
+    names = set()
+    if path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:  # a torn last line
+                continue
+            if rec.get("status") != "failed" and "run" in rec:
+                names.add(rec["run"])
+    return names

@@ -1,0 +1,23 @@
+"""Stand-in runners for the sweep tests: fast, and failing in chosen ways (imported by the workers)."""
+
+import json
+import os
+from pathlib import Path
+
+
+def fake_run(task, algo, profile, seed, runs_dir, name, quiet=True, wandb=False):
+    folder = Path(runs_dir) / name
+    folder.mkdir(parents=True, exist_ok=True)
+    attempts = folder / "attempts"
+    n = int(attempts.read_text()) + 1 if attempts.exists() else 1
+    attempts.write_text(str(n))
+    if algo == "boom":
+        raise RuntimeError(f"boom in {name}")
+    if algo == "flaky" and n == 1:
+        raise RuntimeError("flaky first attempt")
+    if algo == "crash":
+        os._exit(9)  # the interpreter dies: no traceback, no result
+    score = 10.0 * seed + len(task)
+    return {"task": task, "algo": algo, "seed": seed, "profile": profile.name,
+            "normalized_score": {"last": score, "best": score + 1}, "curve": [{"step": 1, "normalized": score}],
+            "pid": os.getpid(), "xla_flags": os.environ.get("XLA_FLAGS", ""), "budgets": json.loads("{}")}

@@ -1,0 +1,218 @@
+"""dmc report: tables, figures and the HTML page from fake run records (no training)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dmc.cli import main
+from dmc.errors import DmcError
+from dmc.experiments.figures import _curve_stats
+from dmc.experiments.report import load_records, summarize, write_report
+
+HOP, ANT, WALK, HOP_K = "hopper-gravity-m-m", "ant-gravity-mr-e", "walker2d-gravity-m-me", "hopper-kinematic-me-m"
+# (task, algo) -> last scores of seeds 0, 1, 2; best = last + BONUS[algo]
+LAST = {(HOP, "iql"): [10, 20, 30], (HOP, "dmc"): [40, 50, 60],
+        (ANT, "iql"): [30, 30, 30], (ANT, "dmc"): [10, 20, 30],
+        (WALK, "dmc"): [1, 2, 3], (HOP_K, "dmc"): [5, 5, 5]}
+BONUS = {"iql": 5, "dmc": 20}
+HIST = {"edges": [0.0, 0.5, 1.0], "source": [30, 10], "synthetic": [5, 15], "label": "k-NN score w (Eq. 9)"}
+
+
+def rec(task, algo, seed, last, best=None, profile="cpu", **extra):
+    return {"task": task, "algo": algo, "seed": seed, "profile": profile,
+            "normalized_score": {"last": last, "best": last + BONUS.get(algo, 0) if best is None else best},
+            "curve": [{"step": s, "normalized": last * s / 200, "return_mean": 0.0} for s in (100, 200)], **extra}
+
+
+def jsonl(path: Path, rows, torn: str | None = None) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows) + (torn or ""))
+    return path
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    """A sweep folder (results.jsonl for seeds 0-1 with a failed line and a torn tail, run folders for
+    seed 2), an older file the sweep overrides, a demo-profile sweep and an estimator file."""
+    root = tmp_path_factory.mktemp("store")
+    sweep = root / "sweep"
+    lines = [rec(t, a, s, v[s], **({"score_histograms": HIST} if (t, a, s) == (HOP, "dmc", 1) else {}))
+             for (t, a), v in LAST.items() for s in (0, 1)]
+    lines.insert(1, {"status": "failed", "run": "x", "task": HOP, "algo": "iql", "seed": 7, "profile": "cpu",
+                     "error": "Traceback ...\nRuntimeError: out of memory"})
+    lines.append({"status": "failed", "task": HOP, "algo": "dmc", "seed": 2, "profile": "cpu", "error": "boom"})
+    jsonl(sweep / "results.jsonl", lines, torn='{"task": "hopper-gravity-m-m", "algo": "iq')
+    for (t, a), v in LAST.items():
+        run = sweep / f"{t}-{a}-cpu-s2"
+        run.mkdir()
+        (run / "result.json").write_text(json.dumps(rec(t, a, 2, v[2]), indent=2))
+        jsonl(run / "metrics.jsonl", [{"step": 100, "normalized": 1.0, "return_mean": 3.0}])  # not a run record
+    old = jsonl(root / "old.jsonl", [rec(HOP, "dmc", 0, 999.0)])
+    demo = jsonl(root / "demo" / "results.jsonl",
+                 [rec(HOP, "dmc", 0, 77.0, profile="demo"), rec(HOP, "iql", 0, 1.0, profile="demo"),
+                  rec(HOP, "iql", 1, 3.0, profile="demo")])
+    est = root / "estimators.json"
+    est.write_text(json.dumps({"kind": "estimator-oracle", "rows": [
+        {"estimator": "knn", "spearman": 0.612, "auroc": 0.811, "domain": "hopper-gravity", "used_by": ["dmc"]},
+        {"estimator": "classifier", "spearman": 0.123, "auroc": 0.55, "domain": "hopper-gravity"}]}))
+    with pytest.warns(UserWarning, match="torn final line"):
+        written = write_report([old, sweep, demo, est], root / "report")
+    return {"root": root, "sweep": sweep, "old": old, "demo": demo, "est": est, "written": written}
+
+
+def md_table(md: str, heading: str) -> list[list[str]]:
+    """The rows (cells stripped) of the Markdown table under ``heading``."""
+    block = md.split(heading + "\n", 1)[1].split("\n### ", 1)[0].split("\n## ", 1)[0]
+    rows = [line for line in block.splitlines() if line.startswith("|")]
+    return [[c.strip() for c in r.strip("|").split("|")] for r in rows if not r.startswith("|---")]
+
+
+def csv_rows(store) -> dict:
+    with open(store["written"]["csv"]) as f:
+        return {(r["profile"], r["task"], r["algo"]): r for r in csv.DictReader(f)}
+
+
+def test_csv_means_stds_and_seeds(store):
+    rows = csv_rows(store)
+    r = rows["cpu", HOP, "iql"]
+    assert r["n_seeds"] == "3" and r["seeds"] == "0;1;2" and r["shift"] == "gravity"
+    assert float(r["last_mean"]) == pytest.approx(20.0)
+    assert float(r["last_std"]) == pytest.approx(np.std([10, 20, 30]))  # population std, ddof=0
+    assert float(r["best_mean"]) == pytest.approx(25.0)
+    assert float(rows["cpu", ANT, "dmc"]["best_mean"]) == pytest.approx(40.0)
+    assert float(rows["cpu", ANT, "iql"]["last_std"]) == 0.0
+    # the sweep (a later argument) overrides old.jsonl's 999 for seed 0
+    assert float(rows["cpu", HOP, "dmc"]["last_mean"]) == pytest.approx(50.0)
+    # profiles are separate rows: the demo scores do not leak into cpu
+    assert float(rows["demo", HOP, "dmc"]["last_mean"]) == 77.0 and rows["demo", HOP, "iql"]["n_seeds"] == "2"
+    assert len(rows) == len(LAST) + 2
+
+
+def test_later_files_override_earlier_ones(store):
+    with pytest.warns(UserWarning, match="torn"):
+        runs, _, _ = load_records([store["sweep"], store["old"]])  # now old.jsonl comes last
+    hop = [r for r in runs if (r["task"], r["algo"], r["seed"]) == (HOP, "dmc", 0)]
+    assert len(hop) == 1 and hop[0]["normalized_score"]["last"] == 999.0
+    assert [r for r in summarize(runs) if (r["task"], r["algo"]) == (HOP, "dmc")][0]["last_mean"] == \
+        pytest.approx((999 + 50 + 60) / 3)
+
+
+def test_failed_runs_and_torn_line(store):
+    with pytest.warns(UserWarning, match=r"results.jsonl, line \d+: skipped a torn final line"):
+        runs, estimators, failed = load_records([store["sweep"]])
+    assert len(runs) == 3 * len(LAST) and estimators == []
+    # seed 2's failure is cleared by its result.json; seed 7's stays and is not a run
+    assert [(f["task"], f["algo"], f["seed"]) for f in failed] == [(HOP, "iql", 7)]
+    assert not any(r["seed"] == 7 for r in runs)
+    md = Path(store["written"]["md"]).read_text()
+    assert "## Failed runs (1)" in md and "1 failed run skipped" in md
+    failed_rows = md_table(md, "## Failed runs (1)")
+    assert failed_rows[1][:4] == [HOP, "iql", "cpu", "7"] and "out of memory" in failed_rows[1][4]
+
+
+def test_markdown_layout_bold_and_totals(store):
+    md = Path(store["written"]["md"]).read_text()
+    rows = md_table(md, "### Profile cpu: gravity shift, last evaluation")
+    assert rows[0] == ["Source", "Target", "IQL", "DmC"]
+    assert [r[:2] for r in rows[1:]] == [["Ant-mr", "e"], ["Hopp-m", "m"], ["Walker-m", "me"], ["Total Score¹", ""]]
+    assert rows[1][2:] == ["**30.0±0.0**", "20.0±8.2"]  # IQL wins Ant-mr-e at the last evaluation
+    assert rows[2][2:] == ["20.0±8.2", "**50.0±8.2**"]
+    assert rows[3][2:] == ["–", "**2.0±0.8**"]
+    assert rows[4][2:] == ["50.0", "**70.0**"]  # Walker (DmC only) is left out of the totals
+    assert "over the 2 of 3 tasks where every algorithm shown has a result" in md
+    assert "population std (ddof=0)" in md and "over 3 seeds" in md
+    best = md_table(md, "### Profile cpu: gravity shift, best evaluation")
+    assert best[1][2:] == ["35.0±0.0", "**40.0±8.2**"]  # DmC wins Ant-mr-e at the best evaluation
+    assert best[4][2:] == ["60.0", "**110.0**"]
+    kin = md_table(md, "### Profile cpu: kinematic shift, last evaluation")
+    assert kin[0] == ["Source", "Target", "DmC"] and kin[1] == ["Hopp-me", "m", "**5.0±0.0**"]
+
+
+def test_profiles_are_separate_sections_with_seed_counts(store):
+    md = Path(store["written"]["md"]).read_text()
+    assert md.index("## Profile cpu") < md.index("## Profile demo")
+    demo = md_table(md, "### Profile demo: gravity shift, last evaluation")
+    assert demo[1] == ["Hopp-m", "m", "2.0±1.0 (n=2)", "**77.0±0.0 (n=1)**"]  # seed counts differ: shown
+    assert "(n=" not in md.split("## Profile demo")[0]  # cpu cells all have 3 seeds: not shown
+
+
+def test_latex_tables(store):
+    tex = Path(store["written"]["tex"]).read_text()
+    assert tex.count("\\begin{tabular}") == 6  # cpu: gravity, kinematic; demo: gravity; × last, best
+    for cmd in ("\\toprule", "\\midrule", "\\bottomrule"):
+        assert cmd in tex
+    gravity_last = tex.split("\\label{tab:cpu-gravity-last}")[1].split("\\end{tabular}")[0]
+    assert "Hopp-m & m & 20.0$\\pm$8.2 & \\textbf{50.0$\\pm$8.2} \\\\" in gravity_last
+    assert "Ant-mr & e & \\textbf{30.0$\\pm$0.0} & 20.0$\\pm$8.2 \\\\" in gravity_last
+    assert "Total Score &  & 50.0 & \\textbf{70.0} \\\\ \\bottomrule" in gravity_last
+    assert "Walker-m & me & -- & \\textbf{2.0$\\pm$0.8} \\\\" in gravity_last
+
+
+def test_figures_and_html(store):
+    w, out = store["written"], store["root"] / "report"
+    figs = [Path(f) for f in w["figures"]]
+    names = {f.name for f in figs}
+    assert {f"cpu-{HOP}-curves.png", f"cpu-{HOP}-dmc-hist.png", "cpu-gravity-totals.png", "demo-gravity-totals.png",
+            "estimators-hopper-gravity.png"} <= names
+    assert f"cpu-{HOP}-iql-hist.png" not in names  # no histograms in the iql records: skipped
+    assert all(f.stat().st_size > 1000 and f.read_bytes()[:4] == b"\x89PNG" for f in figs)
+    page = Path(w["html"]).read_text()
+    for f in figs:
+        assert f'src="{f.relative_to(out).as_posix()}"' in page
+    assert "<b>50.0±8.2</b>" in page and "http" not in page  # tables inline, no external assets
+    assert not list(out.rglob(".*.tmp"))  # atomic writes left no temp files
+
+
+def test_estimator_rows_in_markdown(store):
+    md = Path(store["written"]["md"]).read_text()
+    rows = md_table(md, "## Gap estimators vs the simulator oracle")
+    assert rows[0][:4] == ["Domain", "Estimator", "Spearman", "AUROC"]
+    assert ["hopper-gravity", "knn", "0.612", "0.811", "dmc", "", ""] in rows
+    _, est, _ = load_records(store["est"])
+    assert [r["estimator"] for r in est] == ["knn", "classifier"]
+    bare = store["root"] / "bare.json"  # the other accepted form: a top-level list of rows
+    bare.write_text(json.dumps([{"estimator": "knn", "spearman": 0.1, "auroc": 0.6, "domain": "ant-gravity"}]))
+    assert load_records(bare)[1][0]["domain"] == "ant-gravity"
+
+
+def test_bad_input_errors(tmp_path):
+    bad = tmp_path / "runs" / "x" / "result.json"
+    bad.parent.mkdir(parents=True)
+    bad.write_text("{not json")
+    with pytest.raises(DmcError, match=r"result\.json: not valid JSON"):
+        load_records([tmp_path / "runs"])
+    mid = jsonl(tmp_path / "mid.jsonl", [rec(HOP, "iql", 0, 1.0)], torn="oops\n" + json.dumps(rec(HOP, "iql", 1, 1.0)))
+    with pytest.raises(DmcError, match=r"mid\.jsonl, line 2: not valid JSON"):
+        load_records(mid)
+    with pytest.raises(DmcError, match="nowhere.json: no such file"):
+        load_records([tmp_path / "nowhere.json"])
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(DmcError, match="no run records or estimator rows in .*empty"):
+        load_records([tmp_path / "empty"])
+    other = tmp_path / "config.json"
+    other.write_text('{"lr": 0.1}')
+    with pytest.raises(DmcError, match="config.json: neither a run record"):
+        load_records(other)
+
+
+def test_curve_mean_groups_by_step():
+    steps, mean, std = _curve_stats([{"curve": [{"step": 1, "normalized": 2.0}, {"step": 2, "normalized": 4.0}]},
+                                     {"curve": [{"step": 1, "normalized": 4.0}]}])  # a seed cut short
+    assert steps.tolist() == [1, 2] and mean.tolist() == [3.0, 4.0] and std.tolist() == [1.0, 0.0]
+
+
+def test_cli_report(tmp_path, capsys):
+    jsonl(tmp_path / "s" / "results.jsonl", [rec(HOP, "iql", 0, 10.0), rec(HOP, "dmc", 0, 30.0)])
+    out = tmp_path / "rep"
+    assert main(["report", str(tmp_path / "s"), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out.split()
+    assert printed[:4] == [str(out / n) for n in ("results.csv", "results.md", "results.tex", "index.html")]
+    assert all(Path(p).exists() for p in printed) and any(p.endswith("-curves.png") for p in printed)
+    assert "**30.0±0.0**" in (out / "results.md").read_text()
+    assert main(["report", str(tmp_path / "missing")]) == 2
+    assert "missing: no such file or folder" in capsys.readouterr().err

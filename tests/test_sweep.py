@@ -1,0 +1,119 @@
+"""`dmc sweep`: the grid, resume, retries and failure isolation, on the local backend and on Ray."""
+
+import json
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+from dmc.cli import main
+from dmc.errors import DmcError
+from dmc.experiments.sweep import load_config, make_spec, run_sweep
+
+FAKE = "sweep_runners:fake_run"
+TESTS = str(Path(__file__).parent)
+
+
+def lines(out: Path) -> list[dict]:
+    return [json.loads(ln) for ln in (out / "results.jsonl").read_text().splitlines()]
+
+
+def test_local_sweep_runs_the_grid_retries_once_and_survives_failures(tmp_path):
+    spec = make_spec(tasks="t-a", algos=["ok", "flaky", "boom", "crash"], seeds="0,1", out=str(tmp_path),
+                     profile="demo", workers=2, runner=FAKE)
+    summary = run_sweep(spec, quiet=True)
+    assert summary["total"] == 8 and summary["skipped"] == 0
+    assert summary["finished"] == 4  # ok and flaky (after its retry), 2 seeds each
+    failed = {f["name"]: f for f in summary["failed"]}
+    assert len(failed) == 4 and all(f["attempts"] == 2 for f in failed.values())
+    assert "RuntimeError: boom in t-a-boom-demo-s0" == failed["t-a-boom-demo-s0"]["error"]
+    assert "exited with code 9" in failed["t-a-crash-demo-s1"]["error"]
+    recs = lines(tmp_path)
+    ok = {r["run"]: r for r in recs if r.get("status") != "failed"}
+    assert ok["t-a-ok-demo-s1"]["normalized_score"]["last"] == 10.0 + 3  # this job's own record
+    assert ok["t-a-flaky-demo-s0"]["attempts"] == 2
+    assert (tmp_path / "runs" / "t-a-flaky-demo-s0" / "attempts").read_text() == "2"
+    # each run had its own process, pinned to one thread
+    assert len({r["pid"] for r in ok.values()}) == 4
+    assert all("intra_op_parallelism_threads=1" in r["xla_flags"] for r in ok.values())
+    assert (tmp_path / "runs" / "t-a-boom-demo-s0" / "error.txt").read_text().count("boom") >= 1
+
+    # rerun: the finished runs are skipped, only the failed ones are tried again
+    again = run_sweep(spec, quiet=True)
+    assert again["skipped"] == 4 and again["finished"] == 0 and len(again["failed"]) == 4
+    assert (tmp_path / "runs" / "t-a-ok-demo-s0" / "attempts").read_text() == "1"
+
+
+def test_a_finished_run_missing_from_the_jsonl_is_logged_on_resume(tmp_path):
+    spec = make_spec(tasks=["t"], algos=["ok"], seeds=[0, 1], out=str(tmp_path), profile="demo", runner=FAKE)
+    run_sweep(spec, quiet=True)
+    first = (tmp_path / "results.jsonl").read_text().splitlines()
+    (tmp_path / "results.jsonl").write_text(first[0] + "\n" + first[1][:20])  # killed mid-line
+    summary = run_sweep(spec, quiet=True)
+    assert summary["skipped"] == 2
+    names = [r["run"] for r in map(json.loads, (tmp_path / "results.jsonl").read_text().splitlines()[2:])]
+    missing = json.loads(first[1])["run"]
+    assert names == [missing]
+
+
+def test_yaml_config_and_flags(tmp_path):
+    cfg = tmp_path / "s.yaml"
+    cfg.write_text("tasks: [hopper-gravity-m-m]\nalgos: dmc,iql\nseeds: [0, 1, 2]\nprofile: cpu\n"
+                   "set: {iql_steps: 20000}\nworkers: 1\n")
+    spec = load_config(cfg, out=str(tmp_path / "o"))
+    assert spec.algos == ("dmc", "iql") and spec.seeds == (0, 1, 2) and spec.overrides == ("iql_steps=20000",)
+    assert spec.out == str(tmp_path / "o") and spec.workers == 1
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("tasks: [hopper-gravity-m-m]\nalgos: [dmc]\nsedes: [0]\n")
+    with pytest.raises(DmcError, match=r"bad.yaml.*sedes"):
+        load_config(bad)
+    with pytest.raises(DmcError, match="unknown algorithm|dmx"):
+        run_sweep(make_spec(tasks="hopper-gravity-m-m", algos="dmx", out=str(tmp_path / "x")), quiet=True)
+    with pytest.raises(DmcError, match="backend"):
+        make_spec(tasks="a", algos="b", backend="slurm")
+    assert main(["sweep", "--tasks", "hopper-gravity-m-m", "--algos", "iql", "--set", "iql_stepz=1",
+                 "--out", str(tmp_path / "y")]) == 2
+
+
+def test_ray_backend_runs_and_retries(tmp_path, monkeypatch):
+    ray = pytest.importorskip("ray")
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([TESTS, os.environ.get("PYTHONPATH", "")]))
+    spec = make_spec(tasks="t", algos="ok,flaky,boom", seeds="0", out=str(tmp_path), backend="ray", workers=2,
+                     profile="demo", runner=FAKE)
+    try:
+        summary = run_sweep(spec, quiet=True)
+    finally:
+        ray.shutdown()
+    assert summary["finished"] == 2 and [f["name"] for f in summary["failed"]] == ["t-boom-demo-s0"]
+    assert "boom in t-boom-demo-s0" in summary["failed"][0]["error"]
+    assert (tmp_path / "runs" / "t-flaky-demo-s0" / "attempts").read_text() == "2"
+    assert {r["run"] for r in lines(tmp_path) if r.get("status") != "failed"} == {"t-ok-demo-s0", "t-flaky-demo-s0"}
+
+
+def test_a_real_tiny_sweep_end_to_end(tmp_path, capsys):
+    """The real pipeline in a worker process: datasets made, trained, evaluated, logged to TensorBoard."""
+    sets = ["source_size=3000", "target_episodes=2", "iql_steps=200", "eval_every=100", "eval_episodes=1",
+            "hidden=32,32", "cvae_steps=20", "cvae_hidden=32"]
+    args = ["sweep", "--tasks", "hopper-gravity-m-m", "--algos", "iql", "--seeds", "0", "--profile", "demo",
+            "--out", str(tmp_path), "--quiet"] + [x for s in sets for x in ("--set", s)]
+    assert main(args) == 0, (tmp_path / "runs" / "hopper-gravity-m-m-iql-demo-s0" / "log.txt").read_text()[-2000:]
+    run_dir = tmp_path / "runs" / "hopper-gravity-m-m-iql-demo-s0"
+    rec = json.loads((run_dir / "result.json").read_text())
+    assert rec["budgets"]["iql_steps"] == 200 and len(rec["curve"]) == 2
+    assert lines(tmp_path)[0]["normalized_score"] == rec["normalized_score"]
+    events = list((run_dir / "tb").glob("events.out.tfevents.*"))
+    assert events and events[0].stat().st_size > 100
+    from tensorboardX.proto import event_pb2  # the scalars are readable TensorBoard events
+    import struct
+
+    data, tags = events[0].read_bytes(), set()
+    while data:
+        n = struct.unpack("<Q", data[:8])[0]
+        ev = event_pb2.Event.FromString(data[12:12 + n])
+        tags |= {v.tag for v in ev.summary.value}
+        data = data[12 + n + 4:]
+    assert "eval/normalized" in tags
+    capsys.readouterr()
+    assert main(args[:-len(sets) * 2] + [x for s in sets for x in ("--set", s)]) == 0  # all done: skipped
+    assert len(lines(tmp_path)) == 1
