@@ -5,7 +5,7 @@ import os
 from pathlib import Path
 
 
-def fake_run(task, algo, profile, seed, runs_dir, name, quiet=True, wandb=False):
+def fake_run(task, algo, profile, seed, runs_dir, name, quiet=True, wandb=False, publish=None):
     folder = Path(runs_dir) / name
     folder.mkdir(parents=True, exist_ok=True)
     attempts = folder / "attempts"

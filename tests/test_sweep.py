@@ -96,24 +96,19 @@ def test_a_real_tiny_sweep_end_to_end(tmp_path, capsys):
     sets = ["source_size=3000", "target_episodes=2", "iql_steps=200", "eval_every=100", "eval_episodes=1",
             "hidden=32,32", "cvae_steps=20", "cvae_hidden=32"]
     args = ["sweep", "--tasks", "hopper-gravity-m-m", "--algos", "iql", "--seeds", "0", "--profile", "demo",
-            "--out", str(tmp_path), "--quiet"] + [x for s in sets for x in ("--set", s)]
+            "--out", str(tmp_path), "--publish", str(tmp_path / "pub"), "--quiet"] + [x for s in sets for x in ("--set", s)]
     assert main(args) == 0, (tmp_path / "runs" / "hopper-gravity-m-m-iql-demo-s0" / "log.txt").read_text()[-2000:]
     run_dir = tmp_path / "runs" / "hopper-gravity-m-m-iql-demo-s0"
     rec = json.loads((run_dir / "result.json").read_text())
     assert rec["budgets"]["iql_steps"] == 200 and len(rec["curve"]) == 2
     assert lines(tmp_path)[0]["normalized_score"] == rec["normalized_score"]
-    events = list((run_dir / "tb").glob("events.out.tfevents.*"))
-    assert events and events[0].stat().st_size > 100
-    from tensorboardX.proto import event_pb2  # the scalars are readable TensorBoard events
-    import struct
+    published = json.loads((tmp_path / "pub" / "demo" / "hopper-gravity-m-m-iql-demo-s0.json").read_text())
+    assert published["normalized_score"] == rec["normalized_score"]
+    from tensorboard_reader import scalars
 
-    data, tags = events[0].read_bytes(), set()
-    while data:
-        n = struct.unpack("<Q", data[:8])[0]
-        ev = event_pb2.Event.FromString(data[12:12 + n])
-        tags |= {v.tag for v in ev.summary.value}
-        data = data[12 + n + 4:]
-    assert "eval/normalized" in tags
+    tb = scalars(run_dir / "tb")  # every evaluation is a TensorBoard scalar
+    assert [s for s, _ in tb["eval/normalized"]] == [100, 200]
+    assert [v for _, v in tb["eval/normalized"]] == pytest.approx([r["normalized"] for r in rec["curve"]])
     capsys.readouterr()
     assert main(args[:-len(sets) * 2] + [x for s in sets for x in ("--set", s)]) == 0  # all done: skipped
     assert len(lines(tmp_path)) == 1

@@ -18,6 +18,8 @@ def register(sub) -> None:
     p.add_argument("--name", help="run folder name (default <task>-<algo>-<profile>-s<seed>)")
     p.add_argument("--set", action="append", metavar="FIELD=VALUE",
                    help="override a profile field, e.g. --set iql_steps=50000 --set diffusion.num_samples=100000")
+    p.add_argument("--publish", metavar="DIR", help="also write the result record to DIR/<profile>/<name>.json "
+                   "(e.g. results/, which dmc report reads)")
     p.add_argument("--wandb", action="store_true", help="also log to W&B (offline unless WANDB_MODE/WANDB_API_KEY)")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--json", action="store_true")
@@ -30,7 +32,7 @@ def run_cmd(args) -> int:
 
     profile = get_run_profile(args.profile, **parse_run_overrides(args.set, args.profile))
     rec = run(args.task, args.algo, profile, args.seed, source=args.source, target=args.target,
-              runs_dir=args.runs, name=args.name, quiet=args.quiet or args.json, wandb=args.wandb)
+              runs_dir=args.runs, name=args.name, quiet=args.quiet or args.json, wandb=args.wandb, publish=args.publish)
     if args.json:
         print_json({k: rec[k] for k in ("task", "algo", "seed", "profile", "normalized_score", "stage_seconds")})
         return 0

@@ -136,10 +136,13 @@ def score_histograms(scores: np.ndarray, synthetic: np.ndarray | None, estimator
 
 def run(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cpu", seed: int = 0,
         source: "str | Path | None" = None, target: "str | Path | None" = None,
-        runs_dir: "str | Path" = "runs", name: str | None = None, quiet: bool = False, wandb: bool = False) -> dict:
+        runs_dir: "str | Path" = "runs", name: str | None = None, quiet: bool = False, wandb: bool = False,
+        publish: "str | Path | None" = None) -> dict:
     """Run one experiment end to end and return its summary (also written to ``runs/<name>/result.json``).
 
-    Evaluations are logged as TensorBoard scalars under ``runs/<name>/tb/`` and, with ``wandb``, to W&B."""
+    Evaluations are logged as TensorBoard scalars under ``runs/<name>/tb/`` and, with ``wandb``, to W&B.
+    ``publish``: also write the record as ``<publish>/<profile>/<name>.json`` (the committed ``results/``
+    that ``dmc report`` reads, so later work extends the tables without rerunning)."""
     from dmc.experiments.tracking import Tracker
 
     t = parse_task(task) if isinstance(task, str) else task
@@ -215,6 +218,9 @@ def run(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cp
         "dmc_version": __version__,
     }
     write_text_atomic(out / "result.json", json.dumps(record, indent=2))
+    if publish is not None:
+        (Path(publish) / p.name).mkdir(parents=True, exist_ok=True)
+        write_text_atomic(Path(publish) / p.name / f"{name}.json", json.dumps(record, indent=2))
     with open(out / "metrics.jsonl", "w") as f:
         for row in res["curve"]:
             f.write(json.dumps(row) + "\n")

@@ -44,6 +44,7 @@ class SweepSpec:
     retries: int = 1
     wandb: bool = False
     runner: str = DEFAULT_RUNNER  # "module:function" with pipeline.run's signature, run for every job
+    publish: str | None = None  # also write each finished record to <publish>/<profile>/<name>.json
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,7 @@ class Job:
     runs_dir: str
     wandb: bool = False
     runner: str = DEFAULT_RUNNER
+    publish: str | None = None
 
     @property
     def name(self) -> str:
@@ -141,7 +143,7 @@ def plan(spec: SweepSpec) -> list[Job]:
         _resolve(spec.runner)
     get_run_profile(spec.profile, **parse_run_overrides(list(spec.overrides), spec.profile))
     runs_dir = str(Path(spec.out) / "runs")
-    return [Job(t, a, s, spec.profile, spec.overrides, runs_dir, spec.wandb, spec.runner)
+    return [Job(t, a, s, spec.profile, spec.overrides, runs_dir, spec.wandb, spec.runner, spec.publish)
             for t in spec.tasks for a in spec.algos for s in spec.seeds]
 
 
@@ -152,7 +154,7 @@ def execute(job: Job) -> dict:
 
     profile = get_run_profile(job.profile, **parse_run_overrides(list(job.overrides), job.profile))
     record = _resolve(job.runner)(job.task, job.algo, profile, job.seed, runs_dir=job.runs_dir, name=job.name,
-                                  quiet=True, wandb=job.wandb)
+                                  quiet=True, wandb=job.wandb, publish=job.publish)
     if not (job.folder / "result.json").exists():
         write_text_atomic(job.folder / "result.json", json.dumps(record, indent=2, default=float))
     return record

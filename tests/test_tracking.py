@@ -1,0 +1,27 @@
+"""Run tracking: TensorBoard scalars for each evaluation row; W&B only when asked, with a clear error."""
+
+import sys
+
+import pytest
+
+from dmc.errors import DmcError
+from dmc.experiments.tracking import Tracker
+
+
+def test_tensorboard_scalars_are_written_per_evaluation(tmp_path):
+    from tensorboard_reader import scalars
+
+    t = Tracker(tmp_path, "run", {"algo": "dmc"})
+    t.log({"step": 100, "normalized": 12.5, "return_mean": 400.0, "q_loss": 0.25, "note": "x"})
+    t.log({"step": 200, "normalized": 20.0, "return_mean": 600.0, "q_loss": 0.125})
+    t.close()
+    got = scalars(tmp_path / "tb")
+    assert got["eval/normalized"] == [(100, 12.5), (200, 20.0)]
+    assert got["train/q_loss"] == [(100, 0.25), (200, 0.125)]
+    assert "train/note" not in got  # only numbers become scalars
+
+
+def test_wandb_without_the_package_says_how_to_install_it(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "wandb", None)  # makes `import wandb` raise ImportError
+    with pytest.raises(DmcError, match=r"pip install 'dmc\[wandb\]'"):
+        Tracker(tmp_path, "run", {}, wandb=True)
