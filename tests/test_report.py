@@ -216,3 +216,48 @@ def test_cli_report(tmp_path, capsys):
     assert "**30.0±0.0**" in (out / "results.md").read_text()
     assert main(["report", str(tmp_path / "missing")]) == 2
     assert "missing: no such file or folder" in capsys.readouterr().err
+
+
+def test_the_committed_paper_tables_add_up_to_the_papers_totals():
+    from dmc.experiments.report import paper_tables
+
+    tables = paper_tables()
+    assert set(tables) == {"gravity", "kinematic"}
+    for shift, t in tables.items():
+        assert len(t["tasks"]) == 36 and t["algos"] == ["iql", "dara", "bosa", "srpo", "igdf", "otdf", "dmc"]
+        for algo in t["algos"]:  # every cell was read: the column sums are the paper's printed totals
+            assert sum(row[algo][0] for row in t["tasks"].values()) == pytest.approx(t["totals"][algo], abs=0.05)
+    assert tables["gravity"]["tasks"]["hopper-gravity-m-m"]["otdf"] == [32.4, 8.0]
+    assert tables["gravity"]["totals"]["dmc"] == 1632.7 and tables["kinematic"]["totals"]["dmc"] == 1902.2
+
+
+def test_the_paper_tables_are_what_the_extractor_reads_from_the_paper():
+    import importlib.util
+    import json
+
+    from conftest import SHARED
+
+    tex = SHARED / "paper" / "DmC-paper.tex"
+    if not tex.exists():
+        pytest.skip(f"needs the paper at {tex} (../shared is absent)")
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("extract", root / "bench" / "extract_paper_tables.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    committed = json.loads((root / "src" / "dmc" / "experiments" / "paper_tables.json").read_text())["tables"]
+    assert mod.extract(tex.read_text()) == committed
+
+
+def test_paper_comparison_orders_and_counts_agreeing_pairs():
+    from dmc.experiments.report import paper_comparison
+
+    def row(algo, last, best):
+        return {"profile": "cpu", "task": "hopper-gravity-m-m", "algo": algo, "last_mean": last, "best_mean": best}
+
+    # paper: OTDF 32.4 > DmC 30.6 > IQL 11.2
+    comp = paper_comparison([row("iql", 5.0, 20.0), row("otdf", 10.0, 15.0), row("dmc", 12.0, 40.0),
+                             {**row("dmc", 1.0, 1.0), "task": "not-a-paper-task"}])
+    assert len(comp) == 1 and comp[0]["paper_order"] == "OTDF > DmC > IQL"
+    assert comp[0]["last"]["order"] == "DmC > OTDF > IQL" and comp[0]["last"]["pairs_agree"] == 2
+    assert comp[0]["best"]["order"] == "DmC > IQL > OTDF" and comp[0]["best"]["pairs_agree"] == 1
+    assert comp[0]["last"]["pairs"] == 3

@@ -217,6 +217,56 @@ def _tables(summary: list[dict]) -> list[dict]:
     return tables
 
 
+@lru_cache(maxsize=1)
+def paper_tables() -> dict:
+    """The paper's Table 1 (gravity) and Table 5 (kinematic), {shift: {"tasks": {task: {algo: [mean, std]}}}},
+    extracted from its LaTeX by bench/extract_paper_tables.py (1M steps, 5 seeds)."""
+    return json.loads((Path(__file__).parent / "paper_tables.json").read_text())["tables"]
+
+
+def _order(means: dict[str, float]) -> str:
+    return " > ".join(DISPLAY.get(a, a) for a in sorted(means, key=lambda a: -means[a]))
+
+
+def paper_comparison(summary: list[dict]) -> list[dict]:
+    """For each (profile, task) the paper has: our means beside the paper's, and how many algorithm pairs
+    are ordered the same way (the question is the direction and the ordering, not the absolute
+    level: our budgets are far below the paper's 1M steps)."""
+    paper = {t: row for table in paper_tables().values() for t, row in table["tasks"].items()}
+    out = []
+    for (profile, task), group in groupby(summary, key=lambda r: (r["profile"], r["task"])):
+        if task not in paper:
+            continue
+        group = [r for r in group if r["algo"] in paper[task]]
+        if not group:
+            continue
+        theirs = {r["algo"]: paper[task][r["algo"]][0] for r in group}
+        row = {"profile": profile, "task": task, "paper": theirs, "paper_order": _order(theirs)}
+        pairs = [(a, b) for i, a in enumerate(theirs) for b in list(theirs)[i + 1:]]
+        for v in VARIANTS:
+            ours = {r["algo"]: r[f"{v}_mean"] for r in group}
+            agree = sum(np.sign(ours[a] - ours[b]) == np.sign(theirs[a] - theirs[b]) for a, b in pairs)
+            row[v] = {"means": ours, "order": _order(ours), "pairs_agree": int(agree), "pairs": len(pairs)}
+        out.append(row)
+    return out
+
+
+def _comparison_rows(comp: list[dict]) -> list[list[str]]:
+    rows = []
+    for c in comp:
+        cells = "; ".join(f"{DISPLAY.get(a, a)} {c['last']['means'][a]:.1f} / {c['best']['means'][a]:.1f} / {m:.1f}"
+                          for a, m in c["paper"].items())
+        rows.append([c["profile"], c["task"], cells, c["last"]["order"], c["best"]["order"], c["paper_order"],
+                     f"{c['last']['pairs_agree']}/{c['last']['pairs']}", f"{c['best']['pairs_agree']}/{c['best']['pairs']}"])
+    return rows
+
+
+COMPARISON_HEADER = ["Profile", "Task", "ours last / ours best / paper", "order (ours, last)", "order (ours, best)",
+                     "order (paper)", "pairs agreeing (last)", "pairs agreeing (best)"]
+COMPARISON_NOTE = ("The paper's numbers are its Tables 1 and 5 (1M training steps, 5 seeds); ours are the "
+                   "profile's budgets and seeds above. A pair agrees when both order the two algorithms the same way.")
+
+
 # ---- rendering -------------------------------------------------------------------------------------
 
 
@@ -272,7 +322,7 @@ def _tex_esc(s) -> str:
     return re.sub(r"([&%$#_{}])", r"\\\1", str(s))
 
 
-def _markdown(tables, estimators, failed, runs, paths, figures) -> str:
+def _markdown(tables, estimators, failed, runs, paths, figures, comparison=()) -> str:
     profiles = sorted({r.get("profile", "unknown") for r in runs})
     lines = ["# dmc report", "",
              f"{_n(len(runs), 'run')} ({_n(len({r['task'] for r in runs}), 'task')}, "
@@ -290,6 +340,9 @@ def _markdown(tables, estimators, failed, runs, paths, figures) -> str:
         lines += [f"### {_title(t)}", "", caption, ""]
         lines += _md_rows(header, body + ([[f"{total[0]}¹", *total[1:]]] if total else [])) + [""]
         lines += [f"¹ {footnote}", ""]
+    if comparison:
+        lines += ["## Against the paper", "", COMPARISON_NOTE, ""]
+        lines += _md_rows(COMPARISON_HEADER, [[_md_esc(c) for c in r] for r in _comparison_rows(comparison)]) + [""]
     if estimators:
         lines += ["## Gap estimators vs the simulator oracle", "",
                   "Spearman correlation of each estimator's gap score with the simulator-oracle gap, and its "
@@ -358,7 +411,7 @@ _CSS = ("body{font-family:system-ui,sans-serif;max-width:1200px;margin:2em auto;
         "figcaption{font-size:12px;color:#555}")
 
 
-def _html(tables, estimators, failed, runs, figures, out: Path) -> str:
+def _html(tables, estimators, failed, runs, figures, out: Path, comparison=()) -> str:
     esc = html.escape
     parts = [f"<!doctype html><html lang='en'><head><meta charset='utf-8'><title>dmc report</title>"
              f"<style>{_CSS}</style></head><body><h1>dmc report</h1>",
@@ -374,6 +427,9 @@ def _html(tables, estimators, failed, runs, figures, out: Path) -> str:
             parts += [f"<h3>{esc(_title(t))}</h3>", f"<p class='note'>{esc(caption)}</p>",
                       _html_table(header, body, total), f"<p class='note'>{esc(footnote)}</p>"]
         parts.append(_html_figures(by_section.get(profile, []), out))
+    if comparison:
+        parts += ["<h2>Against the paper</h2>", f"<p class='note'>{esc(COMPARISON_NOTE)}</p>",
+                  _html_table(COMPARISON_HEADER, [[esc(c) for c in r] for r in _comparison_rows(comparison)])]
     if estimators:
         parts += ["<h2>Gap estimators vs the simulator oracle</h2>",
                   _html_table(["Domain", "Estimator", "Spearman", "AUROC", "Used by", "N source", "N target"],
@@ -455,7 +511,8 @@ def write_report(paths, out: "str | os.PathLike" = "report", quiet: bool = True)
                "html": out / "index.html"}
     rel = [(s, c, Path(p).relative_to(out).as_posix()) for s, c, p in figures]
     write_text_atomic(written["csv"], buf.getvalue())
-    write_text_atomic(written["md"], _markdown(tables, estimators, failed, runs, paths, rel))
+    comparison = paper_comparison(summary)
+    write_text_atomic(written["md"], _markdown(tables, estimators, failed, runs, paths, rel, comparison))
     write_text_atomic(written["tex"], _latex(tables))
-    write_text_atomic(written["html"], _html(tables, estimators, failed, runs, figures, out))
+    write_text_atomic(written["html"], _html(tables, estimators, failed, runs, figures, out, comparison))
     return {**{k: str(v) for k, v in written.items()}, "figures": [p for _, _, p in figures]}
