@@ -261,3 +261,24 @@ def test_paper_comparison_orders_and_counts_agreeing_pairs():
     assert comp[0]["last"]["order"] == "DmC > OTDF > IQL" and comp[0]["last"]["pairs_agree"] == 2
     assert comp[0]["best"]["order"] == "DmC > IQL > OTDF" and comp[0]["best"]["pairs_agree"] == 1
     assert comp[0]["last"]["pairs"] == 3
+
+
+def test_budgets_are_stated_and_disagreements_flagged(tmp_path):
+    from dmc.experiments.report import budgets
+
+    a = {"task": "hopper-gravity-m-m", "algo": "iql", "seed": 0, "profile": "cpu",
+         "normalized_score": {"last": 1.0, "best": 2.0}, "budgets": {"iql_steps": 60000, "eval_every": 10000},
+         "target_file": "T.hdf5"}
+    b = {**a, "seed": 1, "budgets": {"iql_steps": 30000, "eval_every": 10000}}
+    got = budgets([a, b])["cpu"]
+    assert got["fields"] == {"iql_steps": ["30000", "60000"], "eval_every": ["10000"]}
+    assert got["data"] == ["target: T.hdf5"]
+    (tmp_path / "in").mkdir()
+    (tmp_path / "in" / "a.json").write_text(json.dumps(a))
+    (tmp_path / "in" / "b.json").write_text(json.dumps(b))
+    (tmp_path / "intro.md").write_text("Commands: `dmc sweep ...`")
+    md = Path(write_report([tmp_path / "in"], tmp_path / "out", intro=tmp_path / "intro.md")["md"]).read_text()
+    assert "iql_steps (differs: 30000 / 60000)" in md and "eval_every 10000" in md
+    assert md.index("Commands: `dmc sweep ...`") < md.index("## Profile cpu")
+    with pytest.raises(DmcError, match="nope.md"):
+        write_report([tmp_path / "in"], tmp_path / "out", intro=tmp_path / "nope.md")

@@ -10,6 +10,7 @@ def register(sub) -> None:
     p.add_argument("paths", nargs="+", metavar="PATH",
                    help="a folder (searched recursively for result.json, *.jsonl, *.json), a .jsonl or a .json file")
     p.add_argument("--out", default="report", help="folder for the report (default report/)")
+    p.add_argument("--intro", metavar="FILE", help="Markdown placed after results.md's header")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=report_cmd)
@@ -18,7 +19,7 @@ def register(sub) -> None:
 def report_cmd(args) -> int:
     from dmc.experiments.report import write_report
 
-    written = write_report(args.paths, args.out, quiet=args.quiet or args.json)
+    written = write_report(args.paths, args.out, quiet=args.quiet or args.json, intro=args.intro)
     if args.json:
         print_json(written)
         return 0

@@ -322,7 +322,31 @@ def _tex_esc(s) -> str:
     return re.sub(r"([&%$#_{}])", r"\\\1", str(s))
 
 
-def _markdown(tables, estimators, failed, runs, paths, figures, comparison=()) -> str:
+def budgets(runs: list[dict]) -> dict[str, dict]:
+    """Per profile: each budget field's value (or sorted distinct values where runs disagree), and the
+    data files the runs read; a table is only as meaningful as the budgets behind it."""
+    out: dict[str, dict] = {}
+    for r in runs:
+        p = out.setdefault(r.get("profile", "unknown"), {"fields": {}, "data": set()})
+        for k, v in (r.get("budgets") or {}).items():
+            p["fields"].setdefault(k, set()).add(json.dumps(v, sort_keys=True))
+        for k in ("source_file", "target_file"):
+            if r.get(k):
+                p["data"].add(f"{k.split('_')[0]}: {r[k]}")
+    return {prof: {"fields": {k: sorted(v) for k, v in p["fields"].items()}, "data": sorted(p["data"])}
+            for prof, p in out.items()}
+
+
+def _budget_lines(b: dict) -> list[str]:
+    fields = ", ".join(f"{k} {v[0]}" if len(v) == 1 else f"{k} (differs: {' / '.join(v)})"
+                       for k, v in b["fields"].items())
+    lines = [f"Budgets: {fields}." if fields else "Budgets: not recorded."]
+    if b["data"]:
+        lines += ["", "Data: " + "; ".join(f"`{d}`" for d in b["data"]) + "."]
+    return lines + [""]
+
+
+def _markdown(tables, estimators, failed, runs, paths, figures, comparison=(), intro: str = "") -> str:
     profiles = sorted({r.get("profile", "unknown") for r in runs})
     lines = ["# dmc report", "",
              f"{_n(len(runs), 'run')} ({_n(len({r['task'] for r in runs}), 'task')}, "
@@ -330,11 +354,13 @@ def _markdown(tables, estimators, failed, runs, paths, figures, comparison=()) -
              f"profiles: {', '.join(profiles) or 'none'}) read from {', '.join(map(str, paths))}. "
              f"{_n(len(failed), 'failed run')} skipped" + (" (listed under 'Failed runs')." if failed else "."),
              f"Rows: {ABBREVIATIONS}.", ""]
-    profile = None
+    if intro:
+        lines += [intro.strip(), ""]
+    profile, spent = None, budgets(runs)
     for t in tables:
         if t["profile"] != profile:
             profile = t["profile"]
-            lines += [f"## Profile {profile}", ""]
+            lines += [f"## Profile {profile}", ""] + _budget_lines(spent.get(profile, {"fields": {}, "data": []}))
         caption, footnote = _notes(t, "±")
         header, body, total = _grid(t, "±", lambda s: f"**{s}**", _md_esc)
         lines += [f"### {_title(t)}", "", caption, ""]
@@ -484,8 +510,10 @@ def _figure_jobs(runs, estimators, tables, figdir: Path) -> list[tuple]:
     return jobs
 
 
-def write_report(paths, out: "str | os.PathLike" = "report", quiet: bool = True) -> dict:
+def write_report(paths, out: "str | os.PathLike" = "report", quiet: bool = True,
+                 intro: "str | os.PathLike | None" = None) -> dict:
     """Read records from ``paths`` and write results.csv/.md/.tex, the figures (PNG) and index.html under ``out``.
+    ``intro``: a Markdown file placed after results.md's header (the commands, the reading of the results).
 
     Returns the paths written: {"csv", "md", "tex", "html": str, "figures": [str, ...]}.
     """
@@ -493,6 +521,11 @@ def write_report(paths, out: "str | os.PathLike" = "report", quiet: bool = True)
 
     paths = [paths] if isinstance(paths, (str, os.PathLike)) else list(paths)
     runs, estimators, failed = load_records(paths)
+    intro_text = ""
+    if intro is not None:
+        if not Path(intro).is_file():
+            raise DmcError(f"--intro {intro}: no such file")
+        intro_text = Path(intro).read_text()
     out = Path(out)
     summary = summarize(runs)
     tables = _tables(summary)
@@ -512,7 +545,7 @@ def write_report(paths, out: "str | os.PathLike" = "report", quiet: bool = True)
     rel = [(s, c, Path(p).relative_to(out).as_posix()) for s, c, p in figures]
     write_text_atomic(written["csv"], buf.getvalue())
     comparison = paper_comparison(summary)
-    write_text_atomic(written["md"], _markdown(tables, estimators, failed, runs, paths, rel, comparison))
+    write_text_atomic(written["md"], _markdown(tables, estimators, failed, runs, paths, rel, comparison, intro_text))
     write_text_atomic(written["tex"], _latex(tables))
     write_text_atomic(written["html"], _html(tables, estimators, failed, runs, figures, out, comparison))
     return {**{k: str(v) for k, v in written.items()}, "figures": [p for _, _, p in figures]}
