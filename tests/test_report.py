@@ -277,7 +277,12 @@ def test_budgets_are_stated_and_disagreements_flagged(tmp_path):
     (tmp_path / "in" / "a.json").write_text(json.dumps(a))
     (tmp_path / "in" / "b.json").write_text(json.dumps(b))
     (tmp_path / "intro.md").write_text("Commands: `dmc sweep ...`")
-    md = Path(write_report([tmp_path / "in"], tmp_path / "out", intro=tmp_path / "intro.md")["md"]).read_text()
+    written = write_report([tmp_path / "in"], tmp_path / "out", intro=tmp_path / "intro.md",
+                           markdown=tmp_path / "RESULTS.md")
+    md = Path(written["md"]).read_text()
+    top = (tmp_path / "RESULTS.md").read_text()  # the same page, its links relative to where it lies
+    assert "](out/figures/" in top and "](figures/" in md
+    assert top.replace("](out/figures/", "](figures/") == md
     assert "iql_steps (differs: 30000 / 60000)" in md and "eval_every 10000" in md
     assert md.index("Commands: `dmc sweep ...`") < md.index("## Profile cpu")
     with pytest.raises(DmcError, match="nope.md"):

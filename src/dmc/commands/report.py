@@ -11,6 +11,8 @@ def register(sub) -> None:
                    help="a folder (searched recursively for result.json, *.jsonl, *.json), a .jsonl or a .json file")
     p.add_argument("--out", default="report", help="folder for the report (default report/)")
     p.add_argument("--intro", metavar="FILE", help="Markdown placed after results.md's header")
+    p.add_argument("--markdown", metavar="FILE", help="also write results.md to FILE (e.g. RESULTS.md), links "
+                   "relative to it")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=report_cmd)
@@ -19,12 +21,13 @@ def register(sub) -> None:
 def report_cmd(args) -> int:
     from dmc.experiments.report import write_report
 
-    written = write_report(args.paths, args.out, quiet=args.quiet or args.json, intro=args.intro)
+    written = write_report(args.paths, args.out, quiet=args.quiet or args.json, intro=args.intro, markdown=args.markdown)
     if args.json:
         print_json(written)
         return 0
-    for key in ("csv", "md", "tex", "html"):
-        print(written[key])
+    for key in ("csv", "md", "tex", "html", "markdown"):
+        if key in written:
+            print(written[key])
     for path in written["figures"]:
         print(path)
     return 0

@@ -511,9 +511,10 @@ def _figure_jobs(runs, estimators, tables, figdir: Path) -> list[tuple]:
 
 
 def write_report(paths, out: "str | os.PathLike" = "report", quiet: bool = True,
-                 intro: "str | os.PathLike | None" = None) -> dict:
+                 intro: "str | os.PathLike | None" = None, markdown: "str | os.PathLike | None" = None) -> dict:
     """Read records from ``paths`` and write results.csv/.md/.tex, the figures (PNG) and index.html under ``out``.
     ``intro``: a Markdown file placed after results.md's header (the commands, the reading of the results).
+    ``markdown``: also write results.md there (e.g. RESULTS.md), its figure links relative to that file.
 
     Returns the paths written: {"csv", "md", "tex", "html": str, "figures": [str, ...]}.
     """
@@ -546,6 +547,12 @@ def write_report(paths, out: "str | os.PathLike" = "report", quiet: bool = True,
     write_text_atomic(written["csv"], buf.getvalue())
     comparison = paper_comparison(summary)
     write_text_atomic(written["md"], _markdown(tables, estimators, failed, runs, paths, rel, comparison, intro_text))
+    if markdown is not None:
+        markdown = Path(markdown)
+        rel_md = [(s_, c, Path(os.path.relpath(p, markdown.resolve().parent)).as_posix())
+                  for s_, c, p in ((s_, c, Path(p).resolve()) for s_, c, p in figures)]
+        write_text_atomic(markdown, _markdown(tables, estimators, failed, runs, paths, rel_md, comparison, intro_text))
+        written["markdown"] = markdown
     write_text_atomic(written["tex"], _latex(tables))
     write_text_atomic(written["html"], _html(tables, estimators, failed, runs, figures, out, comparison))
     return {**{k: str(v) for k, v in written.items()}, "figures": [p for _, _, p in figures]}
