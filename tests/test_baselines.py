@@ -218,7 +218,7 @@ TINY = dict(iql_steps=200, eval_every=100, eval_episodes=1, cvae_steps=50, cvae_
                                  "steps_per_call": 50, "batch_size": 64, "sample_batch": 200})
 
 E2E = ["iql", "dara", "bosa", "srpo", "igdf", "otdf", "dmc", "dmc-k", "dmc-upsample-target", "dmc-no-guidance",
-       "dmc-classifier", "dmc-no-q-weight"]
+       "dmc-classifier", "dmc-no-q-weight", "iql-target"]
 
 
 @pytest.mark.parametrize("algo", E2E)
@@ -237,3 +237,18 @@ def test_end_to_end(algo, files, tmp_path):
 
 def test_every_algorithm_has_an_end_to_end_test():
     assert set(E2E) == set(ALGOS)
+
+
+def test_the_target_only_reference_never_sees_the_source(files, tmp_path):
+    """Two different source files give bitwise the same iql-target run; plain iql differs."""
+    other = tmp_path / "other_source.hdf5"
+    write_hdf5(rollout("hopper-source", random_policy(3), size=600, seed=7), other)
+    p = get_run_profile("demo", **TINY)
+    curves = {}
+    for algo in ("iql-target", "iql"):
+        for name, src in (("a", files / "source.hdf5"), ("b", other)):
+            rec = run("hopper-gravity-m-m", algo, p, seed=0, source=src, target=files / "target.hdf5",
+                      runs_dir=tmp_path, name=f"{algo}-{name}", quiet=True)
+            curves[algo, name] = [(r["step"], r["return_mean"]) for r in rec["curve"]]
+    assert curves["iql-target", "a"] == curves["iql-target", "b"]
+    assert curves["iql", "a"] != curves["iql", "b"]

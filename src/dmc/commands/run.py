@@ -9,7 +9,7 @@ def register(sub) -> None:
     p = sub.add_parser("run", help="run one task end to end: datasets, scores, diffusion, training, evaluation")
     p.add_argument("--task", required=True, help="e.g. hopper-gravity-m-m")
     p.add_argument("--algo", default="dmc", help="dmc, iql, dara, bosa, srpo, igdf, otdf, or an ablation "
-                   "(dmc-k, dmc-upsample-target, dmc-no-guidance, dmc-classifier, dmc-no-q-weight)")
+                   "(dmc-k, dmc-upsample-target, dmc-no-guidance, dmc-classifier, dmc-no-q-weight), or iql-target (IQL on the target data alone)")
     p.add_argument("--profile", default="cpu", help="demo | cpu | paper")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--source", help="source dataset file (default: made with the behaviour policies)")

@@ -27,6 +27,7 @@ class Algo:
     diffusion_data: str = "source"  # what the diffusion model learns and upsamples: "source" | "target"
     cvae_lambda_kinematic: float | None = None  # a different lambda under the kinematic shift (OTDF)
     prior_data: str = "target"  # the behaviour CVAE models "target" (Eq. 11) or "mix" = source ∪ target (BOSA)
+    use_source: bool = True  # False: the learner never sees the source data (the target-only reference)
 
     def lambda_for(self, shift: str) -> float:
         """The policy-prior coefficient for a task with this shift."""
@@ -55,6 +56,9 @@ ALGOS = {
     "otdf": Algo("otdf", "transport", False, Treatment("otdf", xi=0.2), 0.5, cvae_lambda_kinematic=0.1,
                  description="OTDF: OT deviation d (cosine Sinkhorn), keep the top 80%, TD weight exp(d), "
                              "CVAE prior 0.5 (gravity) / 0.1 (kinematic)"),
+    # a reference outside the paper: what the target data alone is worth
+    "iql-target": Algo("iql-target", None, False, Treatment("uniform"), 0.0, use_source=False,
+                       description="IQL on the target data alone (no source data): does the source help at all?"),
     # DmC's ablations
     "dmc-k": Algo("dmc-k", "knn", False, _DMC, 0.1,
                   description="DmC with the k-NN score only, no diffusion (the paper's DmC-K and 'w/o diffusion')"),

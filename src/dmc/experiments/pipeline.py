@@ -167,6 +167,8 @@ def run(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cp
     seconds["scores"] = time.time() - t0
 
     train_src, train_scores, train_tar = src, scores, tar
+    if not a.use_source:  # the target-only reference: both halves of every batch come from the target
+        train_src, train_scores = tar, np.ones(len(tar), np.float32)
     synth_scores = None
     if a.diffusion and a.diffusion_data == "target":  # the 'upsample target' ablation
         t0 = time.time()
