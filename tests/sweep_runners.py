@@ -5,7 +5,7 @@ import os
 from pathlib import Path
 
 
-def fake_run(task, algo, profile, seed, runs_dir, name, quiet=True, wandb=False, publish=None):
+def fake_run(task, algo, profile, seed, runs_dir, name, quiet=True, wandb=False, publish=None, source=None, target=None):
     folder = Path(runs_dir) / name
     folder.mkdir(parents=True, exist_ok=True)
     attempts = folder / "attempts"
@@ -20,4 +20,4 @@ def fake_run(task, algo, profile, seed, runs_dir, name, quiet=True, wandb=False,
     score = 10.0 * seed + len(task)
     return {"task": task, "algo": algo, "seed": seed, "profile": profile.name,
             "normalized_score": {"last": score, "best": score + 1}, "curve": [{"step": 1, "normalized": score}],
-            "pid": os.getpid(), "xla_flags": os.environ.get("XLA_FLAGS", ""), "budgets": json.loads("{}")}
+            "pid": os.getpid(), "given": [source, target], "xla_flags": os.environ.get("XLA_FLAGS", ""), "budgets": json.loads("{}")}

@@ -76,6 +76,22 @@ def test_yaml_config_and_flags(tmp_path):
                  "--out", str(tmp_path / "y")]) == 2
 
 
+def test_given_datasets_reach_their_tasks_runs(tmp_path):
+    (tmp_path / "t.hdf5").write_bytes(b"")
+    cfg = tmp_path / "s.yaml"
+    cfg.write_text(f"tasks: [a, b]\nalgos: [ok]\nprofile: demo\nrunner: {FAKE}\ndata: {{a: {{target: t.hdf5}}}}\n")
+    spec = load_config(cfg, out=str(tmp_path / "o"))
+    assert spec.data == (("a", "target", str(tmp_path / "t.hdf5")),)  # relative to the config's folder
+    run_sweep(spec, quiet=True)
+    given = {r["run"]: r["given"] for r in lines(tmp_path / "o")}
+    assert given == {"a-ok-demo-s0": [None, str(tmp_path / "t.hdf5")], "b-ok-demo-s0": [None, None]}
+    missing = make_spec(tasks="a", algos="ok", runner=FAKE, out=str(tmp_path / "m"), data={"a": {"target": "no.h5"}})
+    with pytest.raises(DmcError, match="a target file no.h5 does not exist"):
+        run_sweep(missing, quiet=True)
+    with pytest.raises(DmcError, match="data.a must map"):
+        make_spec(tasks="a", algos="ok", data={"a": {"targets": "x"}})
+
+
 def test_ray_backend_runs_and_retries(tmp_path, monkeypatch):
     ray = pytest.importorskip("ray")
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([TESTS, os.environ.get("PYTHONPATH", "")]))

@@ -45,6 +45,7 @@ class SweepSpec:
     wandb: bool = False
     runner: str = DEFAULT_RUNNER  # "module:function" with pipeline.run's signature, run for every job
     publish: str | None = None  # also write each finished record to <publish>/<profile>/<name>.json
+    data: tuple = ()  # ((task, "source" | "target", file), ...): given datasets instead of made ones
 
 
 @dataclass(frozen=True)
@@ -58,6 +59,8 @@ class Job:
     wandb: bool = False
     runner: str = DEFAULT_RUNNER
     publish: str | None = None
+    source: str | None = None  # dataset files for this job's task (None: made by the pipeline)
+    target: str | None = None
 
     @property
     def name(self) -> str:
@@ -81,9 +84,26 @@ def _as_tuple(value, key: str, source: str, kind=str) -> tuple:
         raise DmcError(f"{source}: {key!r} has a value that is not a valid {kind.__name__}: {value!r}") from None
 
 
+def _data_items(data, source: str) -> tuple:
+    """``{task: {source: FILE, target: FILE}}`` (YAML) or ``(task, role, file)`` triples -> sorted triples."""
+    if isinstance(data, dict):
+        items = []
+        for task, roles in data.items():
+            if not isinstance(roles, dict) or not set(roles) <= {"source", "target"}:
+                raise DmcError(f"{source}: data.{task} must map 'source' and/or 'target' to a dataset file")
+            items += [(task, role, str(path)) for role, path in roles.items()]
+        return tuple(sorted(items))
+    try:
+        return tuple(sorted((str(t), str(r), str(p)) for t, r, p in data))
+    except (TypeError, ValueError):
+        raise DmcError(f"{source}: data must be {{task: {{source: FILE, target: FILE}}}}") from None
+
+
 def load_config(path: "str | os.PathLike", **flags) -> SweepSpec:
     """A sweep from a YAML file (keys: tasks, algos, seeds, profile, set, out, backend, address,
-    workers, threads, retries, wandb); ``flags`` that are not None override the file."""
+    workers, threads, retries, wandb, publish, data); ``flags`` that are not None override the file.
+    ``data: {task: {source: FILE, target: FILE}}`` gives a task's datasets (e.g. the published target
+    files) instead of making them; relative paths are taken from the config file's folder."""
     import yaml
 
     path = Path(path)
@@ -96,6 +116,10 @@ def load_config(path: "str | os.PathLike", **flags) -> SweepSpec:
     if not isinstance(raw, dict):
         raise DmcError(f"sweep config {path}: expected a mapping of keys, got {type(raw).__name__}")
     raw = {k.replace("-", "_"): v for k, v in raw.items()}
+    if isinstance(raw.get("data"), dict):
+        raw["data"] = {t: {r: str(path.parent / f) if isinstance(f, str) and not Path(f).is_absolute() else f
+                           for r, f in roles.items()} if isinstance(roles, dict) else roles
+                       for t, roles in raw["data"].items()}
     if "set" in raw:
         s = raw.pop("set")
         raw["overrides"] = [f"{k}={v}" for k, v in s.items()] if isinstance(s, dict) else s
@@ -117,6 +141,8 @@ def make_spec(source: str = "sweep", **kw) -> SweepSpec:
         kw["seeds"] = _as_tuple(kw["seeds"], "seeds", source, int)
     if "overrides" in kw:
         kw["overrides"] = tuple(kw["overrides"] or ())
+    if "data" in kw:
+        kw["data"] = _data_items(kw["data"], source)
     spec = SweepSpec(**kw)
     if spec.backend not in BACKENDS:
         raise DmcError(f"{source}: backend {spec.backend!r}; expected one of {', '.join(BACKENDS)}")
@@ -143,7 +169,15 @@ def plan(spec: SweepSpec) -> list[Job]:
         _resolve(spec.runner)
     get_run_profile(spec.profile, **parse_run_overrides(list(spec.overrides), spec.profile))
     runs_dir = str(Path(spec.out) / "runs")
-    return [Job(t, a, s, spec.profile, spec.overrides, runs_dir, spec.wandb, spec.runner, spec.publish)
+    files: dict[tuple[str, str], str] = {}
+    for task, role, path in spec.data:
+        if task not in spec.tasks:
+            raise DmcError(f"sweep data: task {task!r} is not in the sweep's tasks ({', '.join(spec.tasks)})")
+        if not Path(path).exists():
+            raise DmcError(f"sweep data: {task} {role} file {path} does not exist")
+        files[task, role] = str(path)
+    return [Job(t, a, s, spec.profile, spec.overrides, runs_dir, spec.wandb, spec.runner, spec.publish,
+                files.get((t, "source")), files.get((t, "target")))
             for t in spec.tasks for a in spec.algos for s in spec.seeds]
 
 
@@ -153,8 +187,9 @@ def execute(job: Job) -> dict:
     from dmc.experiments.profiles import get_run_profile, parse_run_overrides
 
     profile = get_run_profile(job.profile, **parse_run_overrides(list(job.overrides), job.profile))
+    given = {k: v for k, v in (("source", job.source), ("target", job.target)) if v is not None}
     record = _resolve(job.runner)(job.task, job.algo, profile, job.seed, runs_dir=job.runs_dir, name=job.name,
-                                  quiet=True, wandb=job.wandb, publish=job.publish)
+                                  quiet=True, wandb=job.wandb, publish=job.publish, **given)
     if not (job.folder / "result.json").exists():
         write_text_atomic(job.folder / "result.json", json.dumps(record, indent=2, default=float))
     return record
