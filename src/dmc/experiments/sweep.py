@@ -117,7 +117,7 @@ def load_config(path: "str | os.PathLike", **flags) -> SweepSpec:
         raise DmcError(f"sweep config {path}: expected a mapping of keys, got {type(raw).__name__}")
     raw = {k.replace("-", "_"): v for k, v in raw.items()}
     if isinstance(raw.get("data"), dict):
-        raw["data"] = {t: {r: str(path.parent / f) if isinstance(f, str) and not Path(f).is_absolute() else f
+        raw["data"] = {t: {r: os.path.normpath(path.parent / f) if isinstance(f, str) and not Path(f).is_absolute() else f
                            for r, f in roles.items()} if isinstance(roles, dict) else roles
                        for t, roles in raw["data"].items()}
     if "set" in raw:
