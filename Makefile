@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.stamp-install
 
-.PHONY: install demo test bench clean
+.PHONY: install demo test bench results clean
 
 $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "need $(PYTHON) on PATH (set PYTHON=...)"; exit 2; }
@@ -20,6 +20,10 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest tests
+
+# RESULTS.md and results/report/ from the committed result records (results/), no training.
+results: $(STAMP)
+	$(BIN)/dmc report results --out results/report --intro docs/results-intro.md --markdown RESULTS.md --quiet
 
 bench: $(STAMP)
 	$(BIN)/python bench/run_all.py
