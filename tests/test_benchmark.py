@@ -85,3 +85,16 @@ def test_same_seed_same_bytes(weights, tmp_path):
     b, _ = make_dataset("hopper-source", "medium", size=200, seed=3, out=tmp_path / "b.hdf5")
     c, _ = make_dataset("hopper-source", "medium", size=200, seed=4, out=tmp_path / "c.hdf5")
     assert a.read_bytes() == b.read_bytes() != c.read_bytes()
+
+
+def test_default_path_names_the_resolved_amount(tmp_path, monkeypatch):
+    """The CLI (which resolves the D4RL size) and the pipeline (which passes None) share a cache file."""
+    from dmc.benchmark.make import default_path
+
+    monkeypatch.setenv("DMC_HOME", str(tmp_path))
+    assert default_path("hopper-source", "medium", 0, None, None).name == "hopper-source-medium-n1000000-s0.hdf5"
+    assert default_path("hopper-source", "medium-replay", 1, None, None).name == "hopper-source-medium-replay-n400000-s1.hdf5"
+    assert default_path("hopper-gravity", "expert", 0, None, None).name == "hopper-gravity-expert-ep5-s0.hdf5"
+    assert default_path("hopper-gravity", "expert", 0, None, 2).name == "hopper-gravity-expert-ep2-s0.hdf5"
+    with pytest.raises(DmcError, match="not both"):
+        default_path("hopper-source", "medium", 0, 10, 2)

@@ -35,8 +35,26 @@ def quality_name(quality: str) -> str:
 
 
 def default_path(domain: str, quality: str, seed: int, size: int | None, episodes: int | None) -> Path:
+    """Cache path of a made dataset; the amount is resolved first so the CLI and pipeline agree."""
+    size, episodes = resolve_amount(domain, quality, size, episodes)
     amount = f"n{size}" if size is not None else f"ep{episodes}"
     return dmc_home() / "datasets" / f"{domain}-{quality}-{amount}-s{seed}.hdf5"
+
+
+def resolve_amount(domain: str, quality: str, size: int | None, episodes: int | None):
+    """(size, episodes) to collect: the given one, or D4RL's size (source) / ODRL's 5 episodes (target)."""
+    d = get_domain(domain)
+    q = quality_name(quality)
+    if size is not None and episodes is not None:
+        raise DmcError("give --size or --episodes, not both")
+    if size is None and episodes is None:
+        if d.shift == "source":
+            size = REPLAY_SIZES[d.robot.name] if q == "medium-replay" else SOURCE_SIZES[q]
+        else:
+            episodes = TARGET_EPISODES
+    if (size is not None and size <= 0) or (episodes is not None and episodes <= 0):
+        raise DmcError("--size and --episodes must be positive")
+    return size, episodes
 
 
 def _policy_id(domain, which: str) -> str:
@@ -82,15 +100,7 @@ def make_dataset(domain: str, quality: str, size: int | None = None, episodes: i
     """Roll out ``quality``'s policy in ``domain`` and write a D4RL-format HDF5 file atomically."""
     d = get_domain(domain)
     q = quality_name(quality)
-    if size is not None and episodes is not None:
-        raise DmcError("give --size or --episodes, not both")
-    if size is None and episodes is None:
-        if d.shift == "source":
-            size = REPLAY_SIZES[d.robot.name] if q == "medium-replay" else SOURCE_SIZES[q]
-        else:
-            episodes = TARGET_EPISODES
-    if (size is not None and size <= 0) or (episodes is not None and episodes <= 0):
-        raise DmcError("--size and --episodes must be positive")
+    size, episodes = resolve_amount(d.name, q, size, episodes)
     data, policies = collect(d.name, q, size, episodes, seed)
     path = Path(out) if out is not None else default_path(d.name, q, seed, size, episodes)
     meta = {"policy": ",".join(policies), "domain": d.name, "quality": q, "seed": seed, "dmc_version": __version__}
