@@ -268,11 +268,12 @@ def test_budgets_are_stated_and_disagreements_flagged(tmp_path):
 
     a = {"task": "hopper-gravity-m-m", "algo": "iql", "seed": 0, "profile": "cpu",
          "normalized_score": {"last": 1.0, "best": 2.0}, "budgets": {"iql_steps": 60000, "eval_every": 10000},
-         "target_file": "T.hdf5"}
-    b = {**a, "seed": 1, "budgets": {"iql_steps": 30000, "eval_every": 10000}}
+         "target_file": "/somewhere/T.hdf5", "source_file": "/cache/S.hdf5", "inputs": {"source": "ab" * 32}}
+    b = {**a, "seed": 1, "budgets": {"iql_steps": 30000, "eval_every": 10000}, "source_file": "/other/S.hdf5"}
     got = budgets([a, b])["cpu"]
     assert got["fields"] == {"iql_steps": ["30000", "60000"], "eval_every": ["10000"]}
-    assert got["data"] == ["target: T.hdf5"]
+    # named by file name and content hash, so the same bytes under two cache paths are one entry
+    assert got["data"] == ["source: S.hdf5 (sha256 abababababab)", "target: T.hdf5"]
     (tmp_path / "in").mkdir()
     (tmp_path / "in" / "a.json").write_text(json.dumps(a))
     (tmp_path / "in" / "b.json").write_text(json.dumps(b))

@@ -47,7 +47,8 @@ PROFILES = {
                        dynamics_steps=1_000),
     # cpu: sized from per-step rates measured on the 2-core machines (BENCHMARKS.md) so that one DmC
     # task, all stages, fits ~30 min: diffusion W 512 for 10k steps + 100k Heun-32 samples (~9 min),
-    # CVAE 10k steps (~2 min), 60k DmC steps (~11 min), k-NN (~1 min). Not yet timed as a whole run.
+    # CVAE 10k steps (~2 min), 60k DmC steps (~11 min), k-NN (~1 min). Timed whole: 32 min on one core
+    # with the other core busy (BENCHMARKS.md, "One cpu-profile run").
     "cpu": RunProfile("cpu", diffusion="cpu", diffusion_overrides={"train_steps": 10_000, "num_samples": 100_000},
                       iql_steps=60_000, eval_every=10_000, eval_episodes=10,
                       cvae_steps=10_000, classifier_steps=20_000, dynamics_steps=5_000),

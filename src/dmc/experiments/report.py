@@ -331,8 +331,10 @@ def budgets(runs: list[dict]) -> dict[str, dict]:
         for k, v in (r.get("budgets") or {}).items():
             p["fields"].setdefault(k, set()).add(json.dumps(v, sort_keys=True))
         for k in ("source_file", "target_file"):
-            if r.get(k):
-                p["data"].add(f"{k.split('_')[0]}: {r[k]}")
+            if r.get(k):  # the file's name and content hash: paths differ between machines, bytes don't
+                role = k.split("_")[0]
+                sha = (r.get("inputs") or {}).get(role)
+                p["data"].add(f"{role}: {Path(r[k]).name}" + (f" (sha256 {sha[:12]})" if sha else ""))
     return {prof: {"fields": {k: sorted(v) for k, v in p["fields"].items()}, "data": sorted(p["data"])}
             for prof, p in out.items()}
 
