@@ -73,3 +73,42 @@ def test_bundled_hopper_policies_order_expert_medium_random():
         rets[q] = s["returns"]["mean"]
     assert rets["expert"] > rets["medium"] > rets["random"], rets
     assert get_domain("hopper-source")
+
+
+def test_iql_reward_scale_uses_complete_episodes_only():
+    from dmc.agents.iql import iql_reward_scale
+    from helpers import tiny
+
+    a = tiny(20, rewards=np.ones(20))  # episodes: rows 0-10 (timeout) and 11-19 (terminal): returns 11, 9
+    partial = tiny(6, rewards=np.full(6, 100.0), terminals=np.zeros(6), timeouts=np.zeros(6))  # cut by the file's end
+    assert iql_reward_scale(a) == pytest.approx(1000.0 / 2.0)
+    assert iql_reward_scale(a, partial) == pytest.approx(1000.0 / 2.0)  # its 600 is not an episode return
+    with pytest.raises(ValueError, match="two complete episodes"):
+        iql_reward_scale(partial)
+
+
+def test_reward_scale_iql_reaches_the_learner_and_the_record(files, tmp_path, monkeypatch):
+    import dmc.experiments.pipeline as pipeline
+    from dmc.agents.iql import iql_reward_scale
+    from dmc.data import load
+    from dmc.errors import DmcError
+
+    src, tar = files
+    seen = {}
+    real = pipeline.train_offline
+
+    def spy(state, update, source, scores, target, *args, **kw):
+        seen["src"], seen["tar"] = source.rewards.copy(), target.rewards.copy()
+        return real(state, update, source, scores, target, *args, **kw)
+
+    monkeypatch.setattr(pipeline, "train_offline", spy)
+    p = get_run_profile("demo", **{**TINY, "iql_steps": 100, "eval_every": 100, "eval_episodes": 1},
+                        reward_scale="iql")
+    rec = run("hopper-gravity-m-m", "iql", p, 0, source=src, target=tar, runs_dir=tmp_path, quiet=True)
+    s, t = load(src), load(tar)
+    c = iql_reward_scale(s, t)
+    assert rec["reward_scale"] == pytest.approx(c) and 0 < c < 1  # returns span more than 1000 here
+    np.testing.assert_allclose(seen["src"], s.rewards * c, rtol=1e-6)
+    np.testing.assert_allclose(seen["tar"], t.rewards * c, rtol=1e-6)
+    with pytest.raises(DmcError, match="reward_scale"):
+        get_run_profile("demo", reward_scale="max")

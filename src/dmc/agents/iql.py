@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 from flax.training.train_state import TrainState
 
@@ -33,6 +34,15 @@ class IQLConfig:
     adv_clip: float = 100.0  # exp(beta * A) is clipped here
     steps: int = 1_000_000  # the actor's cosine schedule spans these
     cvae_lambda: float = 0.1  # lambda of Eq. 11 (0 turns the regulariser off)
+
+
+def iql_reward_scale(*datasets) -> float:
+    """1000 / (max - min) of the complete episodes' returns over ``datasets``: IQL's locomotion
+    reward normalisation, which beta = 3 and tau = 0.7 were tuned under."""
+    returns = np.concatenate([d.episode_returns()[d.episode_complete()] for d in datasets])
+    if returns.size < 2 or returns.max() <= returns.min():
+        raise ValueError("reward_scale 'iql' needs at least two complete episodes with different returns")
+    return float(1000.0 / (returns.max() - returns.min()))
 
 
 def expectile_loss(diff, tau):

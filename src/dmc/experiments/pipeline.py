@@ -117,6 +117,13 @@ def _stage_prior(target, hashes, profile, seed, quiet):
     return model, serialization.from_bytes(template, (folder / "cvae.msgpack").read_bytes())
 
 
+def scale_rewards(kind: str, source: Transitions, target: Transitions) -> float:
+    """The factor on every reward the learner sees: 1, or IQL's normalisation (profile ``reward_scale``)."""
+    from dmc.agents.iql import iql_reward_scale
+
+    return iql_reward_scale(source, target) if kind == "iql" else 1.0
+
+
 def score_histograms(scores: np.ndarray, synthetic: np.ndarray | None, estimator: str | None,
                      bins: int = 40) -> dict | None:
     """Counts of the source scores (and of the synthetic samples' condition values) on shared bins:
@@ -182,6 +189,11 @@ def run(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cp
         train_scores = np.concatenate([scores, synth_scores]).astype(np.float32)
         seconds["diffusion"] = time.time() - t0
 
+    reward_scale = scale_rewards(p.reward_scale, src, tar)
+    if reward_scale != 1.0:
+        train_src = train_src.replace(rewards=(train_src.rewards * reward_scale).astype(np.float32))
+        train_tar = train_tar.replace(rewards=(train_tar.rewards * reward_scale).astype(np.float32))
+
     t0 = time.time()
     cvae_model, cvae_params = (None, None)
     lam = a.lambda_for(t.shift)
@@ -210,7 +222,7 @@ def run(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cp
     seconds["train"] = time.time() - t0
 
     record = {
-        "task": t.name, "algo": a.name, "learner": a.learner, "cvae_lambda": lam, "seed": seed, "profile": p.name,
+        "task": t.name, "algo": a.name, "learner": a.learner, "cvae_lambda": lam, "reward_scale": reward_scale, "seed": seed, "profile": p.name,
         "budgets": p.budgets(),
         "normalized_score": res["normalized_score"],
         "curve": [{"step": r["step"], "normalized": r["normalized"], "return_mean": r["return_mean"]}

@@ -9,6 +9,9 @@ from dataclasses import dataclass, field
 from dmc.errors import DmcError
 
 
+REWARD_SCALES = ("none", "iql")
+
+
 @dataclass(frozen=True)
 class RunProfile:
     name: str
@@ -34,6 +37,15 @@ class RunProfile:
     dynamics_ensemble: int = 5  # BOSA's CVAE target-dynamics ensemble
     dynamics_steps: int = 10_000
     dynamics_hidden: int = 256
+    # "none", or "iql": every reward the learner sees x 1000 / (max - min return of the complete
+    # source and target episodes), IQL's recipe for locomotion (Kostrikov et al., appendix); the
+    # paper does not say whether DmC rescales, so the default leaves rewards as the simulator gives them
+    reward_scale: str = "none"
+
+    def __post_init__(self):
+        if self.reward_scale not in REWARD_SCALES:
+            raise DmcError(f"profile field reward_scale: expected one of {', '.join(REWARD_SCALES)}, "
+                           f"got {self.reward_scale!r}")
 
     def budgets(self) -> dict:
         return {k: v for k, v in dataclasses.asdict(self).items() if k != "name"}
