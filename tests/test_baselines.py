@@ -232,7 +232,7 @@ def test_end_to_end(algo, files, tmp_path):
     assert np.isfinite(rec["normalized_score"]["last"])
     assert ("diffusion" in rec["stage_seconds"]) == a.diffusion
     assert rec["cvae_lambda"] == a.lambda_for("gravity")
-    assert (tmp_path / f"hopper-gravity-m-m-{algo}-demo-s0" / "result.json").exists()
+    assert (tmp_path / f"hopper-gravity-m-m-{algo}-{p.name}-s0" / "result.json").exists()
 
 
 def test_every_algorithm_has_an_end_to_end_test():

@@ -28,12 +28,12 @@ def files(tmp_path_factory):
 
 def test_a_tiny_iql_run_beats_the_random_policy(files, tmp_path):
     src, tar = files
-    rec = run("hopper-gravity-m-m", "iql", get_run_profile("demo", **TINY), 0, source=src, target=tar,
-              runs_dir=tmp_path, quiet=True)
+    p = get_run_profile("demo", **TINY)
+    rec = run("hopper-gravity-m-m", "iql", p, 0, source=src, target=tar, runs_dir=tmp_path, quiet=True)
     rand = evaluate_policy("hopper-gravity", lambda o: random_policy(3)(o, np.random.default_rng(0)), 5)
     # 600 steps of IQL already beat the random policy (3.1 vs 1.4 here; deterministic for a seed on CPU)
     assert rec["normalized_score"]["best"] > rand["normalized"] + 1.0, (rec["normalized_score"], rand)
-    saved = json.loads((tmp_path / "hopper-gravity-m-m-iql-demo-s0" / "result.json").read_text())
+    saved = json.loads((tmp_path / f"hopper-gravity-m-m-iql-{p.name}-s0" / "result.json").read_text())
     assert saved["normalized_score"] == rec["normalized_score"] and len(saved["curve"]) == 2
     assert set(saved["stage_seconds"]) >= {"datasets", "scores", "prior", "train"}
 
@@ -55,6 +55,16 @@ def test_dmc_runs_every_stage_and_caches_them(files, tmp_path, capsys):
     again = json.loads(capsys.readouterr().out)
     for stage in ("scores", "diffusion", "prior"):
         assert again["stage_seconds"][stage] < max(0.5 * out["stage_seconds"][stage], 2.0), stage
+
+
+def test_overrides_that_change_budgets_rename_the_profile():
+    base = get_run_profile("cpu")
+    a = get_run_profile("cpu", iql_steps=30_000)
+    assert base.name == "cpu" and a.name.startswith("cpu+") and len(a.name) == len("cpu+") + 6
+    assert get_run_profile("cpu", iql_steps=30_000).name == a.name  # the same changes, the same name
+    assert get_run_profile("cpu", iql_steps=20_000).name not in (a.name, "cpu")
+    assert get_run_profile("cpu", iql_steps=base.iql_steps).name == "cpu"  # no change, no rename
+    assert a.budgets()["iql_steps"] == 30_000
 
 
 def test_run_overrides_parse_and_reject_bad_fields():

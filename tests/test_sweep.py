@@ -113,12 +113,16 @@ def test_a_real_tiny_sweep_end_to_end(tmp_path, capsys):
             "hidden=32,32", "cvae_steps=20", "cvae_hidden=32"]
     args = ["sweep", "--tasks", "hopper-gravity-m-m", "--algos", "iql", "--seeds", "0", "--profile", "demo",
             "--out", str(tmp_path), "--publish", str(tmp_path / "pub"), "--quiet"] + [x for s in sets for x in ("--set", s)]
-    assert main(args) == 0, (tmp_path / "runs" / "hopper-gravity-m-m-iql-demo-s0" / "log.txt").read_text()[-2000:]
-    run_dir = tmp_path / "runs" / "hopper-gravity-m-m-iql-demo-s0"
+    from dmc.experiments.profiles import get_run_profile, parse_run_overrides
+
+    profile = get_run_profile("demo", **parse_run_overrides(sets, "demo")).name  # "demo+<hash of the --set>"
+    run_dir = tmp_path / "runs" / f"hopper-gravity-m-m-iql-{profile}-s0"
+    assert main(args) == 0, (run_dir / "log.txt").read_text()[-2000:]
     rec = json.loads((run_dir / "result.json").read_text())
-    assert rec["budgets"]["iql_steps"] == 200 and len(rec["curve"]) == 2
+    assert rec["budgets"]["iql_steps"] == 200 and len(rec["curve"]) == 2 and rec["profile"] == profile
     assert lines(tmp_path)[0]["normalized_score"] == rec["normalized_score"]
-    published = json.loads((tmp_path / "pub" / "demo" / "hopper-gravity-m-m-iql-demo-s0.json").read_text())
+    assert not (tmp_path / "pub" / "demo").exists()  # other budgets never land among the profile's own records
+    published = json.loads((tmp_path / "pub" / profile / f"hopper-gravity-m-m-iql-{profile}-s0.json").read_text())
     assert published["normalized_score"] == rec["normalized_score"]
     from tensorboard_reader import scalars
 

@@ -4,6 +4,8 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 from dataclasses import dataclass, field
 
 from dmc.errors import DmcError
@@ -70,6 +72,9 @@ PROFILES = {
 
 
 def get_run_profile(name: "str | RunProfile", **overrides) -> RunProfile:
+    """A profile by name, with fields overridden. Overrides that change a budget also rename it
+    ``<name>+<6 hex digits of the changes>``: run folders, published records and report tables are
+    keyed by the profile's name, so runs under other budgets never overwrite or average into its own."""
     if isinstance(name, RunProfile):
         p = name
     elif name in PROFILES:
@@ -79,7 +84,12 @@ def get_run_profile(name: "str | RunProfile", **overrides) -> RunProfile:
     bad = sorted(set(overrides) - {f.name for f in dataclasses.fields(RunProfile)})
     if bad:
         raise DmcError(f"unknown profile field(s) {', '.join(bad)}")
-    return dataclasses.replace(p, **overrides)
+    changed = {k: v for k, v in sorted(overrides.items()) if k != "name" and getattr(p, k) != v}
+    out = dataclasses.replace(p, **overrides)
+    if changed:
+        tag = hashlib.sha256(json.dumps(changed, sort_keys=True, default=list).encode()).hexdigest()[:6]
+        out = dataclasses.replace(out, name=f"{p.name}+{tag}")
+    return out
 
 
 def parse_run_overrides(items: list[str] | None, base: str = "demo") -> dict:

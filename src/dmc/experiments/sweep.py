@@ -63,8 +63,11 @@ class Job:
     target: str | None = None
 
     @property
-    def name(self) -> str:
-        return f"{self.task}-{self.algo}-{self.profile}-s{self.seed}"
+    def name(self) -> str:  # the pipeline's default name, with the profile renamed by its overrides
+        from dmc.experiments.profiles import get_run_profile, parse_run_overrides
+
+        profile = get_run_profile(self.profile, **parse_run_overrides(list(self.overrides), self.profile)).name
+        return f"{self.task}-{self.algo}-{profile}-s{self.seed}"
 
     @property
     def folder(self) -> Path:
