@@ -21,6 +21,7 @@ from flax import serialization
 
 from dmc import __version__
 from dmc.agents import CVAE, CVAEConfig, make_learner, train_cvae
+from dmc.agents.iql import iql_reward_scale
 from dmc.data import Transitions, concatenate, load, write_hdf5
 from dmc.experiments.algos import Algo, get_algo
 from dmc.experiments.cache import cached_stage
@@ -117,13 +118,6 @@ def _stage_prior(target, hashes, profile, seed, quiet):
     return model, serialization.from_bytes(template, (folder / "cvae.msgpack").read_bytes())
 
 
-def scale_rewards(kind: str, source: Transitions, target: Transitions) -> float:
-    """The factor on every reward the learner sees: 1, or IQL's normalisation (profile ``reward_scale``)."""
-    from dmc.agents.iql import iql_reward_scale
-
-    return iql_reward_scale(source, target) if kind == "iql" else 1.0
-
-
 def score_histograms(scores: np.ndarray, synthetic: np.ndarray | None, estimator: str | None,
                      bins: int = 40) -> dict | None:
     """Counts of the source scores (and of the synthetic samples' condition values) on shared bins:
@@ -189,7 +183,7 @@ def run(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cp
         train_scores = np.concatenate([scores, synth_scores]).astype(np.float32)
         seconds["diffusion"] = time.time() - t0
 
-    reward_scale = scale_rewards(p.reward_scale, src, tar)
+    reward_scale = iql_reward_scale(src, tar) if p.reward_scale == "iql" else 1.0  # profile reward_scale
     if reward_scale != 1.0:
         train_src = train_src.replace(rewards=(train_src.rewards * reward_scale).astype(np.float32))
         train_tar = train_tar.replace(rewards=(train_tar.rewards * reward_scale).astype(np.float32))
