@@ -26,6 +26,7 @@ results: $(STAMP)
 	$(BIN)/dmc report results --out results/report --intro docs/results-intro.md --markdown RESULTS.md --quiet
 
 bench: $(STAMP)
+	$(BIN)/pip install -q -e '.[bench]'
 	$(BIN)/python bench/run_all.py
 
 clean:

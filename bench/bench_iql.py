@@ -5,6 +5,7 @@ Both do the same work per step: a 128 source + 128 target batch, twin Q / V / Ga
 (hidden 750) on the actor's action (Eq. 11), then Polyak averaging. Run on a quiet machine:
 
     .venv/bin/python bench/bench_iql.py [--steps 2000] [--threads 2]
+    .venv/bin/python bench/bench_iql.py --seeds 3   # vmapped seeds vs one seed at a time (no PyTorch)
 """
 
 from __future__ import annotations
@@ -21,17 +22,19 @@ import numpy as np
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
-def bench_jax(steps: int, prior: bool, obs_dim=11, act_dim=3, n=100_000) -> float:
+def bench_jax(steps: int, prior: bool, obs_dim=11, act_dim=3, n=100_000, seeds: int = 1) -> float:
+    """Update steps per second; with ``seeds`` > 1, seed-steps per second of ``seeds`` vmapped runs
+    (each seed its own state and scores, the data shared, as ``dmc run --seeds`` trains them)."""
     import jax
 
     from dmc.agents import CVAE, IQLConfig, Treatment, init_iql, make_update
-    from dmc.train.loop import TrainConfig, make_chunk
+    from dmc.train.loop import TrainConfig, make_chunk, stack_states
 
     cfg = IQLConfig(steps=steps, cvae_lambda=0.1 if prior else 0.0)
     model = CVAE(act_dim, 750) if prior else None
     params = model.init(jax.random.PRNGKey(0), np.zeros((1, obs_dim), np.float32), np.zeros((1, act_dim), np.float32),
                         jax.random.PRNGKey(0)) if prior else None
-    state = init_iql(jax.random.PRNGKey(1), obs_dim, act_dim, cfg)
+    states = [init_iql(jax.random.PRNGKey(1 + i), obs_dim, act_dim, cfg, prior=params) for i in range(seeds)]
     rng = np.random.default_rng(0)
 
     def arrays(m, with_w):
@@ -43,14 +46,21 @@ def bench_jax(steps: int, prior: bool, obs_dim=11, act_dim=3, n=100_000) -> floa
 
     src, tar = arrays(n, True), arrays(5000, False)
     chunk = 500
-    run = make_chunk(make_update(cfg, model, params), Treatment("dmc"), TrainConfig(), chunk)
+    if seeds == 1:
+        state = states[0]
+        run = make_chunk(make_update(cfg, model), Treatment("dmc"), TrainConfig(), chunk)
+    else:
+        state = stack_states(states)
+        src["w"] = jax.numpy.stack([jax.numpy.roll(src["w"], i) for i in range(seeds)])  # per-seed scores
+        axes = ({k: 0 if k == "w" else None for k in src}, {k: None for k in tar})
+        run = make_chunk(make_update(cfg, model), Treatment("dmc"), TrainConfig(), chunk, seed_axes=axes)
     state, _ = run(state, src, tar)  # compile
     jax.block_until_ready(state)
     t0 = time.perf_counter()
     for _ in range(steps // chunk):
         state, m = run(state, src, tar)
     jax.block_until_ready(state)
-    return (steps // chunk) * chunk / (time.perf_counter() - t0)
+    return seeds * (steps // chunk) * chunk / (time.perf_counter() - t0)
 
 
 def bench_torch(steps: int, prior: bool, obs_dim=11, act_dim=3, n=100_000) -> float:
@@ -130,7 +140,21 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--threads", type=int, default=os.cpu_count())
+    ap.add_argument("--seeds", type=int, default=0,
+                    help="instead of the PyTorch comparison: N vmapped seeds against one seed at a time (DmC update)")
     args = ap.parse_args()
+    if args.seeds:
+        # seed-steps/s of one seed at a time vs N vmapped seeds, interleaved against load drift
+        one = [bench_jax(args.steps, True) for _ in range(2)]
+        many = [bench_jax(args.steps, True, seeds=args.seeds) for _ in range(2)]
+        one.append(bench_jax(args.steps, True))
+        many.append(bench_jax(args.steps, True, seeds=args.seeds))
+        o, m = float(np.median(one)), float(np.median(many))
+        print(json.dumps({"machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
+                          "steps": args.steps, "update": "dmc (IQL + CVAE prior)", "seeds": args.seeds,
+                          "one_seed_steps_per_s": round(o, 1), "vmapped_seed_steps_per_s": round(m, 1),
+                          "ratio": round(m / o, 2)}, indent=2))
+        return
     import torch
 
     torch.set_num_threads(args.threads)

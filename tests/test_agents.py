@@ -67,8 +67,8 @@ def _tiny_setup(tmp_path, steps, name):
     cfg = IQLConfig(hidden=(32, 32), steps=steps)
     model, params, _ = train_cvae(jax.random.PRNGKey(0), tar.observations, tar.actions,
                                   CVAEConfig(hidden=32, steps=100), chunk=100)
-    state = init_iql(jax.random.PRNGKey(1), 11, 3, cfg)
-    update = make_update(cfg, model, params)
+    state = init_iql(jax.random.PRNGKey(1), 11, 3, cfg, prior=params)
+    update = make_update(cfg, model)
     scores = np.random.default_rng(0).uniform(size=len(src)).astype(np.float32)
     tcfg = TrainConfig(steps=steps, eval_every=100, eval_episodes=2)
     return lambda out, n=steps: train_offline(state, update, src, scores, tar, "hopper-gravity", Treatment(),
@@ -87,3 +87,69 @@ def test_resume_gives_identical_parameters(tmp_path):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert [r["normalized"] for r in full["curve"]] == [r["normalized"] for r in resumed["curve"]]
     assert len(resumed["curve"]) == 3
+
+
+def _seed_setups(n_seeds: int, steps: int = 200):
+    """Per-seed states (own init key and own CVAE prior) and per-seed scores on shared data."""
+    src = rollout("hopper-source", random_policy(3), size=1500, seed=0)
+    tar = _dataset("hopper-gravity", 400, seed=2, noise=0.1)
+    cfg = IQLConfig(hidden=(32, 32), steps=steps)
+    states, scores, model = [], [], None
+    for seed in range(n_seeds):
+        model, params, _ = train_cvae(jax.random.PRNGKey(10 + seed), tar.observations, tar.actions,
+                                      CVAEConfig(hidden=32, steps=50), chunk=50)
+        states.append(init_iql(jax.random.PRNGKey(seed), 11, 3, cfg, prior=params))
+        scores.append(np.random.default_rng(seed).uniform(size=len(src)).astype(np.float32))
+    return src, tar, states, scores, make_update(cfg, model)
+
+
+def test_vmapped_seeds_match_separate_runs(tmp_path):
+    from dmc.train import train_offline_seeds
+
+    src, tar, states, scores, update = _seed_setups(2)
+    tcfg = TrainConfig(steps=200, eval_every=100, eval_episodes=1)
+    together = train_offline_seeds(states, update, [src, src], scores, [tar, tar], "hopper-gravity",
+                                   Treatment("dmc"), tcfg, tmp_path / "both", quiet=True)
+    assert len(together) == 2
+    for i in range(2):
+        alone = train_offline(states[i], update, src, scores[i], tar, "hopper-gravity", Treatment("dmc"), tcfg,
+                              tmp_path / f"alone{i}", quiet=True)
+        for a, b in zip(jax.tree.leaves(alone["state"]), jax.tree.leaves(together[i]["state"])):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)
+        assert [r["step"] for r in together[i]["curve"]] == [100, 200]
+    # the seeds really are different runs (own init, prior and scores), not one run copied
+    a0, a1 = (np.asarray(jax.tree.leaves(t["state"]["actor"].params)[0]) for t in together)
+    assert not np.allclose(a0, a1)
+
+
+def test_vmapped_seeds_resume_bitwise(tmp_path):
+    from dmc.train import train_offline_seeds
+
+    src, tar, states, scores, update = _seed_setups(2)
+
+    def go(name, steps):
+        return train_offline_seeds(states, update, [src, src], scores, [tar, tar], "hopper-gravity",
+                                   Treatment("dmc"), TrainConfig(steps=steps, eval_every=100, eval_episodes=1),
+                                   tmp_path / name, quiet=True)
+
+    full = go("full", 200)
+    go("resumed", 100)  # stopped after the first shared checkpoint ...
+    resumed = go("resumed", 200)  # ... and run again
+    for f, r in zip(full, resumed):
+        for a, b in zip(jax.tree.leaves(f["state"]), jax.tree.leaves(r["state"])):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        assert [x["normalized"] for x in f["curve"]] == [x["normalized"] for x in r["curve"]]
+
+
+def test_seed_arrays_share_equal_data_and_stack_the_rest():
+    from dmc.train.loop import seed_arrays
+
+    src = rollout("hopper-source", random_policy(3), size=300, seed=0)
+    other = rollout("hopper-source", random_policy(3), size=300, seed=1)
+    arrays, axes = seed_arrays([src, src], [np.zeros(300), np.ones(300)])
+    assert axes["obs"] is None and arrays["obs"].shape == (300, 11)
+    assert axes["w"] == 0 and arrays["w"].shape == (2, 300)
+    arrays, axes = seed_arrays([src, other])
+    assert axes["obs"] == 0 and arrays["obs"].shape == (2, 300, 11)
+    with pytest.raises(ValueError, match="equal-sized"):
+        seed_arrays([src, rollout("hopper-source", random_policy(3), size=200, seed=1)])

@@ -56,8 +56,8 @@ def test_export_writes_safetensors_and_a_card(weights):
     actor = load_policy("hopper-source", "expert")
     a = actor(np.zeros((4, 11), np.float32), np.random.default_rng(0))
     assert a.shape == (4, 3) and np.all(np.abs(a) <= 1)
-    with pytest.raises(DmcError, match="no bundled 'expert' policy for walker2d-source"):
-        load_policy("walker2d-source", "expert")
+    with pytest.raises(DmcError, match="no bundled 'expert' policy for ant-kinematic"):
+        load_policy("ant-kinematic", "expert")
 
 
 @pytest.mark.parametrize("quality", ["random", "medium", "expert", "medium-expert", "medium-replay"])

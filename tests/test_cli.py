@@ -26,7 +26,7 @@ def test_data_make_random_info_and_determinism(tmp_path, capsys):
 
 
 def test_data_make_refuses_qualities_without_policies(capsys):
-    assert main(["data", "make", "--domain", "walker2d-source", "--quality", "medium", "--size", "10"]) == 2
+    assert main(["data", "make", "--domain", "ant-kinematic", "--quality", "medium", "--size", "10"]) == 2
     assert "no bundled" in capsys.readouterr().err
 
 

@@ -57,6 +57,32 @@ def test_dmc_runs_every_stage_and_caches_them(files, tmp_path, capsys):
         assert again["stage_seconds"][stage] < max(0.5 * out["stage_seconds"][stage], 2.0), stage
 
 
+def test_seeds_vmapped_in_one_process_write_one_record_each(files, tmp_path, capsys):
+    src, tar = files
+    args = ["run", "--task", "hopper-gravity-m-m", "--algo", "dmc", "--profile", "demo", "--source", str(src),
+            "--target", str(tar), "--runs", str(tmp_path), "--json", "--seeds", "0,1", "--publish", str(tmp_path / "pub"),
+            "--set", "iql_steps=300", "--set", "eval_every=150", "--set", "eval_episodes=1", "--set", "hidden=32,32",
+            "--set", "cvae_steps=50", "--set", "cvae_hidden=32", "--set", "diffusion.train_steps=100",
+            "--set", "diffusion.width=64", "--set", "diffusion.num_samples=500", "--set", "diffusion.steps_per_call=50",
+            "--set", "diffusion.sample_steps=4"]
+    assert main(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [r["seed"] for r in out] == [0, 1]
+    profile = out[0]["profile"]
+    recs = [json.loads((tmp_path / f"hopper-gravity-m-m-dmc-{profile}-s{s}" / "result.json").read_text()) for s in (0, 1)]
+    assert all(r["vmapped_seeds"] == [0, 1] and len(r["curve"]) == 2 for r in recs)
+    assert all((tmp_path / "pub" / profile / f"hopper-gravity-m-m-dmc-{profile}-s{s}.json").exists() for s in (0, 1))
+    # each seed had its own diffusion samples (the stage is seeded), so the histograms of y differ
+    assert recs[0]["score_histograms"]["synthetic"] != recs[1]["score_histograms"]["synthetic"]
+    assert (tmp_path / f"hopper-gravity-m-m-dmc-{profile}-seeds0-1" / "checkpoint.msgpack").exists()
+    # rerunning resumes from the finished shared checkpoint: same records, no training
+    assert main(args) == 0
+    again = json.loads(capsys.readouterr().out)
+    assert [r["normalized_score"] for r in again] == [r["normalized_score"] for r in out]
+    assert main([a if a != "0,1" else "0,x" for a in args]) == 2
+    assert "--seeds: expected comma-separated integers" in capsys.readouterr().err
+
+
 def test_overrides_that_change_budgets_rename_the_profile():
     base = get_run_profile("cpu")
     a = get_run_profile("cpu", iql_steps=30_000)

@@ -23,7 +23,7 @@ import optax
 from flax.training.train_state import TrainState
 
 from dmc.agents.cvae import CVAE, elbo
-from dmc.agents.iql import td_loss
+from dmc.agents.iql import prior_params, td_loss
 from dmc.agents.networks import GaussianActor, TwinQ
 
 
@@ -37,7 +37,7 @@ class BOSAConfig:
     policy_lambda: float = 0.1  # lambda_pi of the behaviour-support term
 
 
-def init_bosa(key, obs_dim: int, action_dim: int, cfg: BOSAConfig = BOSAConfig()) -> dict:
+def init_bosa(key, obs_dim: int, action_dim: int, cfg: BOSAConfig = BOSAConfig(), prior=None) -> dict:
     k_q, k_a, key = jax.random.split(key, 3)
     o, a = jnp.zeros((1, obs_dim)), jnp.zeros((1, action_dim))
     q_net, actor = TwinQ(cfg.hidden), GaussianActor(action_dim, cfg.hidden)
@@ -49,6 +49,7 @@ def init_bosa(key, obs_dim: int, action_dim: int, cfg: BOSAConfig = BOSAConfig()
         "actor_target": a_params,
         "key": key,
         "step": jnp.zeros((), jnp.int32),
+        **({"prior": prior} if prior is not None else {}),  # the behaviour CVAE, as in init_iql
     }
 
 
@@ -57,10 +58,11 @@ def bosa_q_loss(q_pred, target, omega_src, n_src: int, value_weight: float):
     return td_loss(q_pred, target, omega_src, n_src) + value_weight * q_pred[:, :n_src].mean(1).sum()
 
 
-def make_bosa_update(cfg: BOSAConfig, cvae_model: CVAE | None = None, cvae_params=None, cvae_beta: float = 0.5):
+def make_bosa_update(cfg: BOSAConfig, cvae_model: CVAE | None = None, cvae_beta: float = 0.5):
     use_prior = cvae_model is not None and cfg.policy_lambda > 0
 
     def update(state, src, tar):
+        cvae_params = prior_params(state, use_prior)
         n_src = src["obs"].shape[0]
         cat = {k: jnp.concatenate([src[k], tar[k]]) for k in ("obs", "act", "rew", "nxt", "done")}
         key, k_prior = jax.random.split(state["key"])
@@ -89,7 +91,7 @@ def make_bosa_update(cfg: BOSAConfig, cvae_model: CVAE | None = None, cvae_param
         (a_loss, log_b), g = jax.value_and_grad(actor_loss_fn, has_aux=True)(actor.params)
         actor = actor.apply_gradients(grads=g)
 
-        new = {"q": q_state, "actor": actor, "key": key, "step": state["step"] + 1,
+        new = {**state, "q": q_state, "actor": actor, "key": key, "step": state["step"] + 1,
                "q_target": optax.incremental_update(q_state.params, state["q_target"], cfg.polyak),
                "actor_target": optax.incremental_update(actor.params, state["actor_target"], cfg.polyak)}
         metrics = {"q_loss": q_loss, "actor_loss": a_loss, "prior_log_lik": log_b,

@@ -50,7 +50,9 @@ def expectile_loss(diff, tau):
     return jnp.abs(tau - (diff < 0).astype(diff.dtype)) * diff**2
 
 
-def init_iql(key, obs_dim: int, action_dim: int, cfg: IQLConfig) -> dict:
+def init_iql(key, obs_dim: int, action_dim: int, cfg: IQLConfig, prior=None) -> dict:
+    """The learner state; ``prior`` (the target-behaviour CVAE's parameters) rides in it as a constant,
+    so that states of several seeds, each with its own prior, stack and vmap as one."""
     k_q, k_v, k_a, key = jax.random.split(key, 4)
     o, a = jnp.zeros((1, obs_dim)), jnp.zeros((1, action_dim))
     q_net, v_net, actor = TwinQ(cfg.hidden), ValueNet(cfg.hidden), GaussianActor(action_dim, cfg.hidden)
@@ -63,6 +65,7 @@ def init_iql(key, obs_dim: int, action_dim: int, cfg: IQLConfig) -> dict:
         "actor": TrainState.create(apply_fn=actor.apply, params=actor.init(k_a, o), tx=optax.adam(schedule)),
         "key": key,
         "step": jnp.zeros((), jnp.int32),
+        **({"prior": prior} if prior is not None else {}),
     }
 
 
@@ -77,14 +80,16 @@ def td_loss(q_pred, target, omega_src, n_src: int):
     return (src + tar).sum()
 
 
-def make_update(cfg: IQLConfig, cvae_model: CVAE | None = None, cvae_params=None, cvae_beta: float = 0.5):
+def make_update(cfg: IQLConfig, cvae_model: CVAE | None = None, cvae_beta: float = 0.5):
     """The pure update ``(state, src, tar) -> (state, metrics)``.
 
     ``src``/``tar`` are dicts of obs, act, rew, nxt, done; ``src["omega"]`` holds the TD weights.
+    With ``cvae_model`` and lambda > 0 the prior's parameters are read from ``state["prior"]``.
     """
     use_prior = cvae_model is not None and cfg.cvae_lambda > 0
 
     def update(state, src, tar):
+        cvae_params = prior_params(state, use_prior)
         n_src = src["obs"].shape[0]
         cat = {k: jnp.concatenate([src[k], tar[k]]) for k in ("obs", "act", "rew", "nxt", "done")}
         key, k_prior = jax.random.split(state["key"])
@@ -125,7 +130,7 @@ def make_update(cfg: IQLConfig, cvae_model: CVAE | None = None, cvae_params=None
         actor = actor.apply_gradients(grads=g)
 
         q_target = optax.incremental_update(q_state.params, state["q_target"], cfg.polyak)
-        new = {"q": q_state, "q_target": q_target, "v": v_state, "actor": actor, "key": key,
+        new = {**state, "q": q_state, "q_target": q_target, "v": v_state, "actor": actor, "key": key,
                "step": state["step"] + 1}
         metrics = {"v_loss": v_loss, "q_loss": q_loss, "actor_loss": a_loss, "awr_loss": awr,
                    "prior_log_lik": log_b, "v_mean": v.mean(), "omega_mean": src["omega"].mean(),
@@ -133,6 +138,16 @@ def make_update(cfg: IQLConfig, cvae_model: CVAE | None = None, cvae_params=None
         return new, metrics
 
     return update
+
+
+def prior_params(state: dict, use_prior: bool):
+    """The CVAE parameters the update regularises towards (None without a prior)."""
+    if not use_prior:
+        return None
+    if "prior" not in state:
+        raise ValueError("the update has a target-behaviour prior (cvae_model, lambda > 0) but the state has "
+                         "no 'prior' parameters: pass prior=cvae_params to the init function")
+    return state["prior"]
 
 
 def policy_action(state, obs):

@@ -33,13 +33,13 @@ def make_learner(name: str, key, obs_dim: int, action_dim: int, hidden: tuple[in
     if name in ("iql", "srpo"):
         cfg = IQLConfig(hidden=hidden, steps=steps, cvae_lambda=cvae_lambda)
         k_iql, k_disc = jax.random.split(key)
-        state = init_iql(key if name == "iql" else k_iql, obs_dim, action_dim, cfg)
-        update = make_update(cfg, cvae_model, cvae_params)
+        state = init_iql(key if name == "iql" else k_iql, obs_dim, action_dim, cfg, prior=cvae_params)
+        update = make_update(cfg, cvae_model)
         if name == "srpo":
             scfg = SRPOConfig(hidden=hidden)
             state, update = init_srpo(k_disc, obs_dim, state, scfg), make_srpo_update(update, scfg)
         return state, update
     if name == "bosa":
         cfg = BOSAConfig(hidden=hidden, policy_lambda=cvae_lambda)
-        return init_bosa(key, obs_dim, action_dim, cfg), make_bosa_update(cfg, cvae_model, cvae_params)
+        return init_bosa(key, obs_dim, action_dim, cfg, prior=cvae_params), make_bosa_update(cfg, cvae_model)
     raise ValueError(f"unknown learner {name!r}; expected one of {', '.join(LEARNERS)}")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dmc.commands import print_json
+from dmc.errors import DmcError
 
 
 def register(sub) -> None:
@@ -12,6 +13,8 @@ def register(sub) -> None:
                    "(dmc-k, dmc-upsample-target, dmc-no-guidance, dmc-classifier, dmc-no-q-weight), or iql-target (IQL on the target data alone)")
     p.add_argument("--profile", default="cpu", help="demo | cpu | paper")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seeds", metavar="S,S,...", help="several seeds in one process, training vmapped "
+                   "(e.g. 0,1,2); each seed still gets its own run folder and record")
     p.add_argument("--source", help="source dataset file (default: made with the behaviour policies)")
     p.add_argument("--target", help="target dataset file (default: made with the behaviour policies)")
     p.add_argument("--runs", default="runs", help="folder for run outputs (default runs/)")
@@ -26,18 +29,38 @@ def register(sub) -> None:
     p.set_defaults(func=run_cmd)
 
 
+def parse_seeds(text: str) -> list[int]:
+    try:
+        seeds = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise DmcError(f"--seeds: expected comma-separated integers like 0,1,2, got {text!r}") from None
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise DmcError(f"--seeds: expected distinct seeds like 0,1,2, got {text!r}")
+    return seeds
+
+
 def run_cmd(args) -> int:
-    from dmc.experiments import get_run_profile, run
+    from dmc.experiments import get_run_profile, run, run_seeds
     from dmc.experiments.profiles import parse_run_overrides
 
     profile = get_run_profile(args.profile, **parse_run_overrides(args.set, args.profile))
-    rec = run(args.task, args.algo, profile, args.seed, source=args.source, target=args.target,
-              runs_dir=args.runs, name=args.name, quiet=args.quiet or args.json, wandb=args.wandb, publish=args.publish)
+    quiet = args.quiet or args.json
+    if args.seeds:
+        if args.name:
+            raise DmcError("--name names one run; with --seeds every seed gets its default run name")
+        recs = run_seeds(args.task, args.algo, profile, parse_seeds(args.seeds), source=args.source,
+                         target=args.target, runs_dir=args.runs, quiet=quiet, wandb=args.wandb, publish=args.publish)
+    else:
+        recs = [run(args.task, args.algo, profile, args.seed, source=args.source, target=args.target,
+                    runs_dir=args.runs, name=args.name, quiet=quiet, wandb=args.wandb, publish=args.publish)]
+    keys = ("task", "algo", "seed", "profile", "normalized_score", "stage_seconds")
     if args.json:
-        print_json({k: rec[k] for k in ("task", "algo", "seed", "profile", "normalized_score", "stage_seconds")})
+        summaries = [{k: rec[k] for k in keys} for rec in recs]
+        print_json(summaries if args.seeds else summaries[0])
         return 0
-    ns = rec["normalized_score"]
-    print(f"\n{rec['task']} {rec['algo']} seed {rec['seed']} ({rec['profile']}): "
-          f"normalized score last {ns['last']:.1f}, best {ns['best']:.1f}")
-    print("stage seconds: " + ", ".join(f"{k} {v:.1f}" for k, v in rec["stage_seconds"].items()))
+    for rec in recs:
+        ns = rec["normalized_score"]
+        print(f"\n{rec['task']} {rec['algo']} seed {rec['seed']} ({rec['profile']}): "
+              f"normalized score last {ns['last']:.1f}, best {ns['best']:.1f}")
+        print("stage seconds: " + ", ".join(f"{k} {v:.1f}" for k, v in rec["stage_seconds"].items()))
     return 0

@@ -28,7 +28,7 @@ from dmc.experiments.cache import cached_stage
 from dmc.experiments.profiles import RunProfile, get_run_profile
 from dmc.experiments.tasks import Task, parse_task
 from dmc.paths import atomic_path, file_sha256, write_text_atomic
-from dmc.train import TrainConfig, train_offline
+from dmc.train import TrainConfig, train_offline, train_offline_seeds
 
 
 def _say(quiet: bool, msg: str) -> None:
@@ -135,34 +135,20 @@ def score_histograms(scores: np.ndarray, synthetic: np.ndarray | None, estimator
     return out
 
 
-def run(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cpu", seed: int = 0,
-        source: "str | Path | None" = None, target: "str | Path | None" = None,
-        runs_dir: "str | Path" = "runs", name: str | None = None, quiet: bool = False, wandb: bool = False,
-        publish: "str | Path | None" = None) -> dict:
-    """Run one experiment end to end and return its summary (also written to ``runs/<name>/result.json``).
-
-    Evaluations are logged as TensorBoard scalars under ``runs/<name>/tb/`` and, with ``wandb``, to W&B.
-    ``publish``: also write the record as ``<publish>/<profile>/<name>.json`` (the committed ``results/``
-    that ``dmc report`` reads, so later work extends the tables without rerunning)."""
-    from dmc.experiments.tracking import Tracker
-
-    t = parse_task(task) if isinstance(task, str) else task
-    a = get_algo(algo)
-    p = get_run_profile(profile)
-    name = name or f"{t.name}-{a.name}-{p.name}-s{seed}"
-    out = Path(runs_dir) / name
-    out.mkdir(parents=True, exist_ok=True)
-    seconds: dict[str, float] = {}
-
-    t0 = time.time()
+def _load_datasets(t: Task, p: RunProfile, source, target, quiet: bool) -> dict:
     src_path = Path(source) if source else dataset_path(t.source_domain, t.source_quality, p, 0, "source")
     tar_path = Path(target) if target else dataset_path(t.target_domain, t.target_quality, p, 0, "target")
     src = load(src_path, domain=t.source_domain)
     tar = load(tar_path, domain=t.target_domain)
-    hashes = {"source": file_sha256(src_path), "target": file_sha256(tar_path)}
-    seconds["datasets"] = time.time() - t0
     _say(quiet, f"[datasets] source {src_path} ({len(src)}), target {tar_path} ({len(tar)})")
+    return {"src": src, "tar": tar, "src_path": src_path, "tar_path": tar_path,
+            "hashes": {"source": file_sha256(src_path), "target": file_sha256(tar_path)}}
 
+
+def _prepare(t: Task, a: Algo, p: RunProfile, seed: int, data: dict, quiet: bool) -> dict:
+    """Stages 2-4 for one seed: scores, diffusion, reward scale, prior, and the learner's initial state."""
+    src, tar, hashes = data["src"], data["tar"], dict(data["hashes"])
+    seconds: dict[str, float] = {}
     t0 = time.time()
     scores, hashes["scores"] = _stage_scores(a, src, tar, hashes, p, quiet, seed)
     seconds["scores"] = time.time() - t0
@@ -200,30 +186,26 @@ def run(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cp
             cvae_model, cvae_params = _stage_prior(tar, hashes, p, seed, quiet)
     seconds["prior"] = time.time() - t0
 
-    t0 = time.time()
     state, update = make_learner(a.learner, jax.random.PRNGKey(seed), src.obs_dim, src.action_dim, hidden=p.hidden,
                                  steps=p.iql_steps, cvae_lambda=lam, cvae_model=cvae_model, cvae_params=cvae_params)
-    tcfg = TrainConfig(steps=p.iql_steps, eval_every=p.eval_every, eval_episodes=p.eval_episodes, seed=seed)
-    _say(quiet, f"[train] {a.name} ({a.learner}): {p.iql_steps} steps, evaluation every {p.eval_every} "
-                f"in {t.target_domain}")
-    tracker = Tracker(out, name, {"task": t.name, "algo": a.name, "seed": seed, "profile": p.name,
-                                  "budgets": p.budgets()}, wandb=wandb)
-    try:
-        res = train_offline(state, update, train_src, train_scores, train_tar, t.target_domain, a.treatment, tcfg,
-                            out, quiet, on_eval=tracker.log)
-    finally:
-        tracker.close()
-    seconds["train"] = time.time() - t0
+    return {"seed": seed, "scores": scores, "synth_scores": synth_scores, "train_src": train_src,
+            "train_scores": train_scores, "train_tar": train_tar, "reward_scale": reward_scale, "lam": lam,
+            "hashes": hashes, "seconds": seconds, "state": state, "update": update}
 
+
+def _record(t: Task, a: Algo, p: RunProfile, data: dict, prep: dict, res: dict, seconds: dict, name: str,
+            out: Path, publish, extra: dict | None = None) -> dict:
+    """The run's result record, written to ``out/result.json`` (and ``publish``) with its metrics."""
     record = {
-        "task": t.name, "algo": a.name, "learner": a.learner, "cvae_lambda": lam, "reward_scale": reward_scale, "seed": seed, "profile": p.name,
+        "task": t.name, "algo": a.name, "learner": a.learner, "cvae_lambda": prep["lam"],
+        "reward_scale": prep["reward_scale"], "seed": prep["seed"], "profile": p.name,
         "budgets": p.budgets(),
         "normalized_score": res["normalized_score"],
         "curve": [{"step": r["step"], "normalized": r["normalized"], "return_mean": r["return_mean"]}
                   for r in res["curve"]],
-        "score_histograms": score_histograms(scores, synth_scores, a.estimator),
-        "stage_seconds": seconds, "inputs": hashes, "source_file": str(src_path), "target_file": str(tar_path),
-        "dmc_version": __version__,
+        "score_histograms": score_histograms(prep["scores"], prep["synth_scores"], a.estimator),
+        "stage_seconds": seconds, "inputs": prep["hashes"], "source_file": str(data["src_path"]),
+        "target_file": str(data["tar_path"]), "dmc_version": __version__, **(extra or {}),
     }
     write_text_atomic(out / "result.json", json.dumps(record, indent=2))
     if publish is not None:
@@ -233,3 +215,96 @@ def run(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cp
         for row in res["curve"]:
             f.write(json.dumps(row) + "\n")
     return record
+
+
+def _train_config(p: RunProfile, seed: int) -> TrainConfig:
+    return TrainConfig(steps=p.iql_steps, eval_every=p.eval_every, eval_episodes=p.eval_episodes, seed=seed)
+
+
+def run(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cpu", seed: int = 0,
+        source: "str | Path | None" = None, target: "str | Path | None" = None,
+        runs_dir: "str | Path" = "runs", name: str | None = None, quiet: bool = False, wandb: bool = False,
+        publish: "str | Path | None" = None) -> dict:
+    """Run one experiment end to end and return its summary (also written to ``runs/<name>/result.json``).
+
+    Evaluations are logged as TensorBoard scalars under ``runs/<name>/tb/`` and, with ``wandb``, to W&B.
+    ``publish``: also write the record as ``<publish>/<profile>/<name>.json`` (the committed ``results/``
+    that ``dmc report`` reads, so later work extends the tables without rerunning)."""
+    from dmc.experiments.tracking import Tracker
+
+    t = parse_task(task) if isinstance(task, str) else task
+    a = get_algo(algo)
+    p = get_run_profile(profile)
+    name = name or f"{t.name}-{a.name}-{p.name}-s{seed}"
+    out = Path(runs_dir) / name
+    out.mkdir(parents=True, exist_ok=True)
+
+    t0 = time.time()
+    data = _load_datasets(t, p, source, target, quiet)
+    seconds = {"datasets": time.time() - t0}
+    prep = _prepare(t, a, p, seed, data, quiet)
+    seconds.update(prep["seconds"])
+
+    t0 = time.time()
+    _say(quiet, f"[train] {a.name} ({a.learner}): {p.iql_steps} steps, evaluation every {p.eval_every} "
+                f"in {t.target_domain}")
+    tracker = Tracker(out, name, {"task": t.name, "algo": a.name, "seed": seed, "profile": p.name,
+                                  "budgets": p.budgets()}, wandb=wandb)
+    try:
+        res = train_offline(prep["state"], prep["update"], prep["train_src"], prep["train_scores"],
+                            prep["train_tar"], t.target_domain, a.treatment, _train_config(p, seed), out, quiet,
+                            on_eval=tracker.log)
+    finally:
+        tracker.close()
+    seconds["train"] = time.time() - t0
+    return _record(t, a, p, data, prep, res, seconds, name, out, publish)
+
+
+def run_seeds(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cpu",
+              seeds: "list[int] | tuple[int, ...]" = (0, 1, 2), source: "str | Path | None" = None,
+              target: "str | Path | None" = None, runs_dir: "str | Path" = "runs", quiet: bool = False,
+              wandb: bool = False, publish: "str | Path | None" = None) -> list[dict]:
+    """``run`` for several seeds in one process, their training vmapped in one jitted call.
+
+    Each seed gets its own scores, synthetic data, prior and initial state (the stages are the same
+    cached stages ``run`` uses, so a seed's stages are shared with its single-seed run) and its own run
+    folder and record, ``runs/<task>-<algo>-<profile>-s<seed>/``, which ``dmc report`` reads like any
+    other. The shared checkpoint lives in ``runs/<task>-<algo>-<profile>-seeds<a>-<b>-.../``. A seed's
+    numbers agree with its single-seed run up to float rounding (vmapped kernels round differently),
+    not bitwise; resuming a vmapped run is bitwise.
+    """
+    from dmc.experiments.tracking import Tracker
+
+    seeds = [int(s) for s in seeds]
+    if len(set(seeds)) != len(seeds) or not seeds:
+        raise ValueError(f"seeds must be distinct and not empty, got {seeds}")
+    t = parse_task(task) if isinstance(task, str) else task
+    a = get_algo(algo)
+    p = get_run_profile(profile)
+    group = Path(runs_dir) / f"{t.name}-{a.name}-{p.name}-seeds{'-'.join(map(str, seeds))}"
+    t0 = time.time()
+    data = _load_datasets(t, p, source, target, quiet)
+    load_seconds = time.time() - t0
+    preps = [_prepare(t, a, p, seed, data, quiet) for seed in seeds]
+    names = [f"{t.name}-{a.name}-{p.name}-s{seed}" for seed in seeds]
+    outs = [Path(runs_dir) / n for n in names]
+    trackers = []
+    for seed, n, out in zip(seeds, names, outs):
+        out.mkdir(parents=True, exist_ok=True)
+        trackers.append(Tracker(out, n, {"task": t.name, "algo": a.name, "seed": seed, "profile": p.name,
+                                         "budgets": p.budgets()}, wandb=wandb))
+    _say(quiet, f"[train] {a.name} ({a.learner}) x {len(seeds)} seeds vmapped: {p.iql_steps} steps, evaluation "
+                f"every {p.eval_every} in {t.target_domain}")
+    t0 = time.time()
+    try:
+        results = train_offline_seeds([q["state"] for q in preps], preps[0]["update"],
+                                      [q["train_src"] for q in preps], [q["train_scores"] for q in preps],
+                                      [q["train_tar"] for q in preps], t.target_domain, a.treatment,
+                                      _train_config(p, seeds[0]), group, quiet, [tr.log for tr in trackers])
+    finally:
+        for tr in trackers:
+            tr.close()
+    train_seconds = time.time() - t0
+    return [_record(t, a, p, data, q, res, {"datasets": load_seconds, **q["seconds"], "train": train_seconds},
+                    n, out, publish, extra={"vmapped_seeds": seeds})
+            for q, res, n, out in zip(preps, results, names, outs)]

@@ -38,16 +38,24 @@ class TrainConfig:
     seed: int = 0
 
 
-def device_arrays(data: Transitions, scores: np.ndarray | None = None) -> dict:
+def _host_arrays(data: Transitions, scores: np.ndarray | None) -> dict:
     out = {"obs": data.observations, "act": data.actions, "rew": data.rewards,
            "nxt": data.next_observations, "done": data.terminals}
     if scores is not None:
         out["w"] = np.asarray(scores, np.float32)
-    return {k: jnp.asarray(v) for k, v in out.items()}
+    return out
 
 
-def make_chunk(update: Callable, treatment: Treatment, cfg: TrainConfig, length: int):
-    """jit(scan) of ``length`` steps: sample, weight the source batch, update."""
+def device_arrays(data: Transitions, scores: np.ndarray | None = None) -> dict:
+    return {k: jnp.asarray(v) for k, v in _host_arrays(data, scores).items()}
+
+
+def make_chunk(update: Callable, treatment: Treatment, cfg: TrainConfig, length: int, seed_axes=None):
+    """jit(scan) of ``length`` steps: sample, weight the source batch, update.
+
+    With ``seed_axes = (src_axes, tar_axes)`` (dicts of 0 or None per array) the chunk is vmapped over
+    a leading seed axis of the state and of the arrays marked 0: several seeds in one call.
+    """
 
     def sample(key, arrays, n):
         idx = jax.random.randint(key, (n,), 0, arrays["obs"].shape[0])
@@ -62,23 +70,54 @@ def make_chunk(update: Callable, treatment: Treatment, cfg: TrainConfig, length:
         state, metrics = update(state, src, tar)
         return (state, src_all, tar_all), metrics
 
-    @jax.jit
     def run(state, src_all, tar_all):
         (state, _, _), metrics = jax.lax.scan(body, (state, src_all, tar_all), None, length=length)
         return state, jax.tree.map(jnp.mean, metrics)
 
-    return run
+    if seed_axes is not None:
+        run = jax.vmap(run, in_axes=(0, *seed_axes))
+    return jax.jit(run)
 
 
-def _save(path: Path, state, curve: list[dict]) -> None:
-    blob = {"state": serialization.to_state_dict(jax.device_get(state)), "curve": json.dumps(curve)}
+def _save(path: Path, state, curves: list[list[dict]], vmapped: bool) -> None:
+    blob = {"state": serialization.to_state_dict(jax.device_get(state)),
+            "curve": json.dumps(curves if vmapped else curves[0])}
     with atomic_path(path) as tmp:
         Path(tmp).write_bytes(serialization.msgpack_serialize(blob))
 
 
-def _load(path: Path, template):
+def _load(path: Path, template, vmapped: bool):
     blob = serialization.msgpack_restore(path.read_bytes())
-    return serialization.from_state_dict(template, blob["state"]), json.loads(blob["curve"])
+    curves = json.loads(blob["curve"])
+    return serialization.from_state_dict(template, blob["state"]), (curves if vmapped else [curves])
+
+
+def stack_states(states: list[dict]) -> dict:
+    """The seeds' states as one pytree with a leading seed axis on every leaf. The first state's
+    structure is used: each seed's TrainStates hold their own (equal) optimiser closures, which
+    tree_map would reject as different static data."""
+    treedef = jax.tree.structure(states[0])
+    leaves = [jax.tree.leaves(s) for s in states]
+    if any(len(lv) != len(leaves[0]) for lv in leaves):
+        raise ValueError("the seeds' learner states differ in structure: vmapped seeds need one learner config")
+    return jax.tree.unflatten(treedef, [jnp.stack(xs) for xs in zip(*leaves)])
+
+
+def seed_arrays(datasets: list[Transitions], scores: list | None = None) -> tuple[dict, dict]:
+    """The device arrays of several seeds' datasets and their vmap axes: an array that every seed
+    shares (the real source data, the target data) is held once (axis None), the others (synthetic
+    samples, seed-dependent scores) are stacked on a leading seed axis (axis 0)."""
+    per = [_host_arrays(d, None if scores is None else s) for d, s in zip(datasets, scores or [None] * len(datasets))]
+    arrays, axes = {}, {}
+    for k in per[0]:
+        first = per[0][k]
+        shared = all(p[k] is first or (p[k].shape == first.shape and np.array_equal(p[k], first)) for p in per[1:])
+        if not shared and any(p[k].shape != first.shape for p in per[1:]):
+            raise ValueError(f"the seeds' datasets differ in size ({[p[k].shape for p in per]} for {k!r}): "
+                             "vmapped seeds need equal-sized training sets")
+        arrays[k] = jnp.asarray(first) if shared else jnp.asarray(np.stack([p[k] for p in per]))
+        axes[k] = None if shared else 0
+    return arrays, axes
 
 
 def train_offline(
@@ -100,35 +139,80 @@ def train_offline(
     evaluation: step, return mean/std, normalized score, mean losses of the chunk). ``on_eval(row)``
     is called with each new row once it is checkpointed (logging; not called for resumed rows).
     """
+    return train_offline_seeds([state], update, [source], [source_scores], [target], eval_domain, treatment, cfg,
+                               out, quiet, None if on_eval is None else [on_eval])[0]
+
+
+def train_offline_seeds(
+    states: list[dict],
+    update: Callable,
+    sources: list[Transitions],
+    source_scores: list[np.ndarray],
+    targets: list[Transitions],
+    eval_domain: str,
+    treatment: Treatment,
+    cfg: TrainConfig,
+    out: "str | Path",
+    quiet: bool = False,
+    on_evals: list[Callable[[dict], None]] | None = None,
+) -> list[dict]:
+    """``train_offline`` for several seeds at once, their updates vmapped in one jitted call.
+
+    ``states[i]`` trains on ``sources[i]``/``targets[i]``; one summary per seed comes back. The seeds
+    share one checkpoint, ``out/checkpoint.msgpack`` (the stacked state), written atomically after
+    every chunk, so a killed run resumes all seeds at the same step. With one seed nothing is vmapped
+    and this is exactly ``train_offline``.
+    """
     from tqdm import tqdm
 
+    n = len(states)
+    if not (len(sources) == len(source_scores) == len(targets) == n) or n == 0:
+        raise ValueError(f"need one source, score array and target per state; got {len(states)} states, "
+                         f"{len(sources)} sources, {len(source_scores)} score arrays, {len(targets)} targets")
     if cfg.steps % cfg.eval_every:
         raise ValueError(f"steps ({cfg.steps}) must be a multiple of eval_every ({cfg.eval_every})")
+    vmapped = n > 1
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ckpt = out / "checkpoint.msgpack"
-    curve: list[dict] = []
+    state = stack_states(states) if vmapped else states[0]
+    curves: list[list[dict]] = [[] for _ in range(n)]
     if ckpt.exists():
-        state, curve = _load(ckpt, state)
-    write_text_atomic(out / "train_config.json", json.dumps({**asdict(cfg), "treatment": asdict(treatment)}, indent=2))
-    src_all = device_arrays(source, source_scores)
-    tar_all = device_arrays(target)
-    run = make_chunk(update, treatment, cfg, cfg.eval_every)
+        state, curves = _load(ckpt, state, vmapped)
+    write_text_atomic(out / "train_config.json", json.dumps({**asdict(cfg), "treatment": asdict(treatment),
+                                                             "vmapped_seeds": n}, indent=2))
+    if vmapped:
+        (src_all, src_axes), (tar_all, tar_axes) = seed_arrays(sources, source_scores), seed_arrays(targets)
+        run = make_chunk(update, treatment, cfg, cfg.eval_every, seed_axes=(src_axes, tar_axes))
+    else:
+        src_all, tar_all = device_arrays(sources[0], source_scores[0]), device_arrays(targets[0])
+        run = make_chunk(update, treatment, cfg, cfg.eval_every)
     act = jax.jit(lambda s, o: policy_action(s, o))
-    done = int(state["step"])
-    bar = tqdm(total=cfg.steps, initial=done, disable=quiet, desc="train", unit="step")
+    done = int(np.max(state["step"]))
+    bar = tqdm(total=cfg.steps, initial=done, disable=quiet, desc="train" if n == 1 else f"train x{n} seeds",
+               unit="step")
     t0 = time.time()
     while done < cfg.steps:
         state, metrics = run(state, src_all, tar_all)
         done += cfg.eval_every
-        ev = evaluate_policy(eval_domain, lambda o: act(state, o), cfg.eval_episodes)
-        curve.append({"step": done, **ev, **{k: float(v) for k, v in metrics.items()},
-                      "seconds": time.time() - t0})
-        _save(ckpt, state, curve)
-        if on_eval is not None:
-            on_eval(curve[-1])
+        rows = []
+        for i in range(n):
+            s_i = {"actor": jax.tree.map(lambda x: x[i], state["actor"])} if vmapped else state
+            m_i = {k: float(v[i] if vmapped else v) for k, v in metrics.items()}
+            ev = evaluate_policy(eval_domain, lambda o: act(s_i, o), cfg.eval_episodes)
+            rows.append({"step": done, **ev, **m_i, "seconds": time.time() - t0})
+            curves[i].append(rows[-1])
+        _save(ckpt, state, curves, vmapped)
+        for i, row in enumerate(rows):
+            if on_evals is not None:
+                on_evals[i](row)
         bar.update(cfg.eval_every)
-        bar.set_postfix(score=f"{ev['normalized']:.1f}")
+        bar.set_postfix(score=" ".join(f"{r['normalized']:.1f}" for r in rows))
     bar.close()
-    scores = [row["normalized"] for row in curve]
-    return {"normalized_score": {"last": scores[-1], "best": max(scores)}, "curve": curve, "state": state}
+    results = []
+    for i in range(n):
+        scores = [row["normalized"] for row in curves[i]]
+        s_i = jax.tree.map(lambda x: x[i], state) if vmapped else state
+        results.append({"normalized_score": {"last": scores[-1], "best": max(scores)}, "curve": curves[i],
+                        "state": s_i})
+    return results

@@ -1,0 +1,69 @@
+"""Train a SAC behaviour policy for one domain and export its checkpoints as the bundled policies.
+
+    python bench/train_policy.py --domain walker2d-source --steps 1000000 --out runs/sac/walker2d-source \
+        [--init-from walker2d-source] [--export-every 50000] [--seed 0]
+
+Runs ``dmc.benchmark.sac.train_sac`` in segments of ``--export-every`` steps and after each segment
+writes the current expert/medium/replay picks to ``src/dmc/benchmark/weights/<domain>/`` (or
+``--dest``), so a long job that is stopped still leaves usable, committable policies: the run folder
+itself (replay buffer, optimiser state) is too big to commit and is lost with the machine.
+``--init-from D`` starts the actor from D's bundled expert (fine-tuning a source expert in a shifted
+domain, as the hopper-gravity policies were made).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+from flax import serialization
+from flax.traverse_util import unflatten_dict
+
+from dmc.benchmark.policies import export_policies, WEIGHTS
+from dmc.benchmark.sac import SACConfig, init_state, train_sac
+from dmc.domains import get_domain
+
+
+def bundled_actor_params(domain: str, cfg: SACConfig):
+    """The bundled expert of ``domain`` as Flax actor params (the inverse of ``actor_tensors``)."""
+    from safetensors.numpy import load_file
+
+    d = get_domain(domain)
+    flat = load_file(str(WEIGHTS / d.name / "expert.safetensors"))
+    template = init_state(cfg, d.obs_dim, d.action_dim)["actor"].params
+    tree = {"params": unflatten_dict({tuple(k.split(".")): np.asarray(v) for k, v in flat.items()})}
+    return serialization.from_state_dict(template, tree)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--domain", required=True)
+    ap.add_argument("--steps", type=int, default=1_000_000)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--init-from", default=None, help="domain whose bundled expert starts the actor")
+    ap.add_argument("--export-every", type=int, default=50_000)
+    ap.add_argument("--dest", default=None, help="export folder (default: the bundled weights folder)")
+    args = ap.parse_args()
+    if args.export_every % SACConfig.eval_every:
+        ap.error(f"--export-every must be a multiple of the evaluation interval {SACConfig.eval_every}")
+    base = SACConfig(seed=args.seed, total_steps=args.steps)
+    init = bundled_actor_params(args.init_from, base) if args.init_from else None
+    stop = args.export_every
+    while True:
+        cfg = dataclasses.replace(base, total_steps=min(stop, args.steps))
+        train_sac(args.domain, args.out, cfg, init_actor=init, quiet=True)
+        dest = export_policies(args.out, args.domain, args.dest, source_run=args.init_from)
+        card = json.loads((Path(dest) / "card.json").read_text())
+        picks = {k: round(v["return_mean"]) for k, v in card["checkpoints"].items() if not k.startswith("replay")}
+        print(json.dumps({"step": cfg.total_steps, **picks}), flush=True)
+        if cfg.total_steps >= args.steps:
+            break
+        stop += args.export_every
+
+
+if __name__ == "__main__":
+    main()
