@@ -14,7 +14,8 @@ def register(sub) -> None:
     p.add_argument("--profile", default="cpu", help="demo | cpu | paper")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--seeds", metavar="S,S,...", help="several seeds in one process, training vmapped "
-                   "(e.g. 0,1,2); each seed still gets its own run folder and record")
+                   "(e.g. 0,1,2); each seed still gets its own run folder and record. For accelerators: on a CPU, "
+                   "one process per core is as fast (BENCHMARKS.md)")
     p.add_argument("--source", help="source dataset file (default: made with the behaviour policies)")
     p.add_argument("--target", help="target dataset file (default: made with the behaviour policies)")
     p.add_argument("--runs", default="runs", help="folder for run outputs (default runs/)")
