@@ -57,17 +57,32 @@ def report(source, target, domain: str, estimators: list[str], profile, seed: in
         est = estimate(name, source, target, profile, seed)
         m = oracle_metrics(est.gap_like, gap)
         rows.append({**base, "estimator": name, "used_by": USED_BY.get(name, ""), "spearman": m["spearman"],
-                     "auroc": m["auroc"], "mean_gap": m["mean_gap"], "seconds": round(est.seconds, 1)})
+                     "auroc": m["auroc"], "mean_gap": m["mean_gap"], **closest_tenth(est.gap_like, gap),
+                     "seconds": round(est.seconds, 1)})
         print(json.dumps(rows[-1]), file=sys.stderr)
     return rows
 
 
+def closest_tenth(gap_like: np.ndarray, gap: np.ndarray) -> dict:
+    """Mean oracle gap of the tenth of the source the estimator puts closest to the target, and of
+    all rows. DmC's guidance asks for samples like that tenth (y is a percentile in [kappa, 100],
+    kappa = 90), so if that tenth is not closer to the target dynamics, no generator guided by this
+    score can give samples that are. Means, not medians: on hopper-gravity 60% of the source rows have
+    the same oracle gap (0.0297), so every median is that value."""
+    ok = np.isfinite(gap) & np.isfinite(gap_like)
+    g, s = gap[ok], gap_like[ok]
+    closest = s <= np.quantile(s, 0.1)
+    return {"mean_gap_closest10": round(float(g[closest].mean()), 5), "mean_gap_all": round(float(g.mean()), 5)}
+
+
 def markdown(rows: list[dict]) -> str:
-    out = ["| domain | N source | N target | estimator | used by | Spearman(gap-like, gap) | AUROC top-10% gap | s |",
-           "|---|---|---|---|---|---|---|---|"]
+    out = ["| domain | N source | N target | estimator | used by | Spearman(gap-like, gap) | AUROC top-10% gap | "
+           "mean gap, closest 10% | mean gap, all | s |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         out.append(f"| {r['domain']} | {r['n_source']} | {r['n_target']} | {r['estimator']} | {r['used_by']} | "
-                   f"{r['spearman']:.3f} | {r['auroc']:.3f} | {r['seconds']:.1f} |")
+                   f"{r['spearman']:.3f} | {r['auroc']:.3f} | {r['mean_gap_closest10']:.5f} | "
+                   f"{r['mean_gap_all']:.5f} | {r['seconds']:.1f} |")
     return "\n".join(out)
 
 
