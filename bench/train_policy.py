@@ -22,7 +22,7 @@ import numpy as np
 from flax import serialization
 from flax.traverse_util import unflatten_dict
 
-from dmc.benchmark.policies import export_policies, WEIGHTS
+from dmc.benchmark.policies import WEIGHTS, export_policies, read_card
 from dmc.benchmark.sac import SACConfig, init_state, train_sac
 from dmc.domains import get_domain
 
@@ -51,12 +51,16 @@ def main() -> None:
     if args.export_every % SACConfig.eval_every:
         ap.error(f"--export-every must be a multiple of the evaluation interval {SACConfig.eval_every}")
     base = SACConfig(seed=args.seed, total_steps=args.steps)
-    init = bundled_actor_params(args.init_from, base) if args.init_from else None
+    init, origin = None, None
+    if args.init_from:
+        init = bundled_actor_params(args.init_from, base)
+        ck = read_card(args.init_from)["checkpoints"]["expert"]
+        origin = f"{get_domain(args.init_from).name} expert (SAC step {ck['step']}, return {ck['return_mean']:.0f})"
     stop = args.export_every
     while True:
         cfg = dataclasses.replace(base, total_steps=min(stop, args.steps))
         train_sac(args.domain, args.out, cfg, init_actor=init, quiet=True)
-        dest = export_policies(args.out, args.domain, args.dest, source_run=args.init_from)
+        dest = export_policies(args.out, args.domain, args.dest, source_run=origin)
         card = json.loads((Path(dest) / "card.json").read_text())
         picks = {k: round(v["return_mean"]) for k, v in card["checkpoints"].items() if not k.startswith("replay")}
         print(json.dumps({"step": cfg.total_steps, **picks}), flush=True)
