@@ -64,6 +64,10 @@ def main(argv=None) -> int:
     ap.add_argument("--k", type=int, default=5)
     ap.add_argument("--eval", type=int, default=2000, help="rows per set simulated for the physics checks")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--scores", help="the source's k-NN scores (.npy, e.g. a run's cached scores stage) instead "
+                    "of computing them; the model must have been trained on these")
+    ap.add_argument("--checkpoint", help="diffusion checkpoint to reuse (e.g. a run's cached diffusion stage "
+                    "model.msgpack); trained and written there if absent")
     ap.add_argument("--quiet", action="store_true")
     ap.add_argument("--json", help="write the report here too")
     args = ap.parse_args(argv)
@@ -81,9 +85,13 @@ def main(argv=None) -> int:
     t0 = time.time()
     res = knn_scores(source, target, k=args.k, quiet=args.quiet)
     scores, rho_min = res.scores, float(res.rho.min())
+    if args.scores:
+        scores = np.load(args.scores, allow_pickle=False)
+        if scores.shape != (len(source),):
+            sys.exit(f"--scores {args.scores}: shape {scores.shape}, expected ({len(source)},) for {args.source}")
     stats = source_standardizer(source.sas())
     profile = get_profile(args.profile, **parse_overrides(args.set))
-    model = fit(source, scores, profile, seed=args.seed, quiet=args.quiet)
+    model = fit(source, scores, profile, seed=args.seed, checkpoint=args.checkpoint, quiet=args.quiet)
     t_fit = time.time() - t0
     w = profile.guidance if args.guidance is None else args.guidance
     sets = {"source": (source, scores, res.rho)}
@@ -106,16 +114,18 @@ def main(argv=None) -> int:
             "n": len(data), "w_mean": float(np.mean(ws)), "rho_mean": float(np.mean(rho)),
             "share_w_above_source_p90": float(np.mean(ws >= w90)),
             "oracle_gap_median": float(np.nanmedian(gap)), "oracle_gap_mean": float(np.nanmean(gap)),
+            "oracle_gap_p90": float(np.nanpercentile(gap, 90)),
             "source_one_step_error_median": src_err, "reward_error_median": rew_err,
             "terminal_rate": float(data.terminals.mean()),
         }
     print(f"{d.name}: {args.source} (n={len(source)}) vs {args.target} (n={len(target)}); profile {profile.name}, "
           f"w={w:g}, fit {t_fit:.0f}s")
-    print("| set | w mean | rho mean | share w ≥ src p90 | oracle gap (median) | source 1-step err | reward err | terminals |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| set | w mean | rho mean | share w ≥ src p90 | oracle gap (median) | oracle gap (mean) "
+          "| source 1-step err | reward err | terminals |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for name, r in report["sets"].items():
         print(f"| {name} | {r['w_mean']:.3f} | {r['rho_mean']:.3f} | {r['share_w_above_source_p90']:.3f} "
-              f"| {r['oracle_gap_median']:.3f} | {r['source_one_step_error_median']:.3f} "
+              f"| {r['oracle_gap_median']:.3f} | {r['oracle_gap_mean']:.3f} | {r['source_one_step_error_median']:.3f} "
               f"| {r['reward_error_median']:.3f} | {r['terminal_rate']:.3f} |")
     if args.json:
         from dmc.paths import write_text_atomic

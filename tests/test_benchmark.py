@@ -98,3 +98,19 @@ def test_default_path_names_the_resolved_amount(tmp_path, monkeypatch):
     assert default_path("hopper-gravity", "expert", 0, None, 2).name == "hopper-gravity-expert-ep2-s0.hdf5"
     with pytest.raises(DmcError, match="not both"):
         default_path("hopper-source", "medium", 0, 10, 2)
+
+
+def test_every_bundled_card_matches_its_weights():
+    from dmc.benchmark.policies import WEIGHTS, read_card
+    from dmc.domains import get_domain
+
+    domains = sorted(p.name for p in WEIGHTS.iterdir() if (p / "card.json").exists())
+    assert {"hopper-source", "hopper-gravity", "walker2d-source", "walker2d-kinematic"} <= set(domains)
+    for name in domains:
+        d, card = get_domain(name), read_card(name)
+        assert card["domain"] == name
+        assert set(card["checkpoints"]) == {p.stem for p in (WEIGHTS / name).glob("*.safetensors")}, name
+        assert card["checkpoints"]["expert"]["return_mean"] >= card["checkpoints"]["medium"]["return_mean"]
+        for which in card["checkpoints"]:
+            a = load_policy(name, which)(np.zeros((2, d.obs_dim), np.float32), np.random.default_rng(0))
+            assert a.shape == (2, d.action_dim), (name, which)
