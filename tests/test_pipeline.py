@@ -38,14 +38,18 @@ def test_a_tiny_iql_run_beats_the_random_policy(files, tmp_path):
     assert set(saved["stage_seconds"]) >= {"datasets", "scores", "prior", "train"}
 
 
+def _tiny_dmc_args(src, tar, runs, *extra, eval_every: int) -> list[str]:
+    """``dmc run`` arguments for a tiny DmC run of hopper-gravity-m-m on the given files."""
+    sets = ["iql_steps=300", f"eval_every={eval_every}", "eval_episodes=1", "hidden=32,32", "cvae_steps=50",
+            "cvae_hidden=32", "diffusion.train_steps=100", "diffusion.width=64", "diffusion.num_samples=500",
+            "diffusion.steps_per_call=50", "diffusion.sample_steps=4"]
+    return ["run", "--task", "hopper-gravity-m-m", "--algo", "dmc", "--profile", "demo", "--source", str(src),
+            "--target", str(tar), "--runs", str(runs), "--json", *extra, *[x for kv in sets for x in ("--set", kv)]]
+
+
 def test_dmc_runs_every_stage_and_caches_them(files, tmp_path, capsys):
     src, tar = files
-    args = ["run", "--task", "hopper-gravity-m-m", "--algo", "dmc", "--profile", "demo", "--source", str(src),
-            "--target", str(tar), "--runs", str(tmp_path), "--json",
-            "--set", "iql_steps=300", "--set", "eval_every=300", "--set", "eval_episodes=1", "--set", "hidden=32,32",
-            "--set", "cvae_steps=50", "--set", "cvae_hidden=32", "--set", "diffusion.train_steps=100",
-            "--set", "diffusion.width=64", "--set", "diffusion.num_samples=500", "--set", "diffusion.steps_per_call=50",
-            "--set", "diffusion.sample_steps=4"]
+    args = _tiny_dmc_args(src, tar, tmp_path, eval_every=300)
     assert main(args) == 0
     out = json.loads(capsys.readouterr().out)
     assert {"normalized_score", "stage_seconds"} <= set(out) and {"last", "best"} <= set(out["normalized_score"])
@@ -59,12 +63,7 @@ def test_dmc_runs_every_stage_and_caches_them(files, tmp_path, capsys):
 
 def test_seeds_vmapped_in_one_process_write_one_record_each(files, tmp_path, capsys):
     src, tar = files
-    args = ["run", "--task", "hopper-gravity-m-m", "--algo", "dmc", "--profile", "demo", "--source", str(src),
-            "--target", str(tar), "--runs", str(tmp_path), "--json", "--seeds", "0,1", "--publish", str(tmp_path / "pub"),
-            "--set", "iql_steps=300", "--set", "eval_every=150", "--set", "eval_episodes=1", "--set", "hidden=32,32",
-            "--set", "cvae_steps=50", "--set", "cvae_hidden=32", "--set", "diffusion.train_steps=100",
-            "--set", "diffusion.width=64", "--set", "diffusion.num_samples=500", "--set", "diffusion.steps_per_call=50",
-            "--set", "diffusion.sample_steps=4"]
+    args = _tiny_dmc_args(src, tar, tmp_path, "--seeds", "0,1", "--publish", str(tmp_path / "pub"), eval_every=150)
     assert main(args) == 0
     out = json.loads(capsys.readouterr().out)
     assert [r["seed"] for r in out] == [0, 1]
