@@ -35,9 +35,7 @@ def parse_seeds(text: str) -> list[int]:
         seeds = [int(x) for x in text.split(",") if x.strip()]
     except ValueError:
         raise DmcError(f"--seeds: expected comma-separated integers like 0,1,2, got {text!r}") from None
-    if not seeds or len(set(seeds)) != len(seeds):
-        raise DmcError(f"--seeds: expected distinct seeds like 0,1,2, got {text!r}")
-    return seeds
+    return seeds  # run_seeds rejects an empty or repeated list
 
 
 def run_cmd(args) -> int:

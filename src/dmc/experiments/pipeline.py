@@ -23,6 +23,7 @@ from dmc import __version__
 from dmc.agents import CVAE, CVAEConfig, make_learner, train_cvae
 from dmc.agents.iql import iql_reward_scale
 from dmc.data import Transitions, concatenate, load, write_hdf5
+from dmc.errors import DmcError
 from dmc.experiments.algos import Algo, get_algo
 from dmc.experiments.cache import cached_stage
 from dmc.experiments.profiles import RunProfile, get_run_profile
@@ -277,7 +278,7 @@ def run_seeds(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile"
 
     seeds = [int(s) for s in seeds]
     if len(set(seeds)) != len(seeds) or not seeds:
-        raise ValueError(f"seeds must be distinct and not empty, got {seeds}")
+        raise DmcError(f"--seeds: expected distinct seeds like 0,1,2, got {seeds}")
     t = parse_task(task) if isinstance(task, str) else task
     a = get_algo(algo)
     p = get_run_profile(profile)
