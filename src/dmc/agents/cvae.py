@@ -18,10 +18,24 @@ import jax
 import jax.numpy as jnp
 import optax
 from flax.training.train_state import TrainState
+from jax.scipy.special import logsumexp
 
 from dmc.nn import CVAE, elbo
 
-__all__ = ["CVAE", "CVAEConfig", "elbo", "init_cvae", "train_cvae"]
+__all__ = ["CVAE", "CVAEConfig", "dataset_log_prob", "elbo", "init_cvae", "train_cvae"]
+
+
+def dataset_log_prob(model: CVAE, params, obs, act, key, samples: int = 10, beta: float = 0.4):
+    """The official DmC/SPOT-code ``dataset_prob``: log sum_m N(a; D(s, z_m), beta/4) over ``samples``
+    latents z_m ~ q(z | s, a) (decoder std sqrt(beta/4), 0.316 at beta 0.4), per row. Unlike an IWAE
+    bound it has no log p(z) - log q(z|s,a) term and no -log M: what the published code computes."""
+    mean, log_std = model.apply(params, obs, act, method=CVAE.encode)
+    eps = jax.random.normal(key, (samples, *mean.shape))
+    z = mean[None] + jnp.exp(log_std)[None] * eps  # (M, B, latent)
+    dec = model.apply(params, jnp.broadcast_to(obs[None], (samples, *obs.shape)), z, method=CVAE.decode)
+    var = beta / 4.0
+    log_pxz = (-0.5 * (act[None] - dec) ** 2 / var - 0.5 * jnp.log(2 * jnp.pi * var)).sum(-1)  # (M, B)
+    return logsumexp(log_pxz, axis=0)
 
 
 @dataclass(frozen=True)

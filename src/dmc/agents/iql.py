@@ -4,9 +4,19 @@ One update step takes a source batch (with per-sample TD weights omega, from a s
 treatment) and a target batch:
   V:  expectile regression of min Q_target(s, a) on source ∪ target (IQL's value loss, appendix Eq. for IQL);
   Q:  E_tar[(Q - r - gamma V(s'))^2] + E_src[omega (Q - r - gamma V(s'))^2]          (Eq. 10);
-  pi: AWR, exp(beta (Q - V)) clipped at 100 times -log pi(a|s), on source ∪ target,
+  pi: AWR, exp(beta (Q - V)) clipped at 100 times the behaviour-cloning loss, on source ∪ target,
       minus lambda E_s[log pi_b^tar(pi(s)|s)] with the target-behaviour CVAE          (Eq. 11).
 With omega = 1 and lambda = 0 this is plain IQL on source ∪ target (the paper's IQL row).
+
+Where the paper is silent the defaults follow the authors' code (linhlpv/DmC,
+offdynamics/algo/offline_offline/iql_score_weight_cvae_filter_wi.py); each such choice is a field
+of ``IQLConfig`` so the other reading stays reachable (docs/fidelity.md):
+  actor_loss  "mse": exp(beta A) ||tanh(mu(s)) - a||^2 (official)  | "gaussian": -exp(beta A) log N(a; tanh mu, sigma)
+  prior       "official": log sum_m N(a~; D(s, z_m), 0.1) over m = 1..10 latents z_m ~ q(z|s, a~) at a
+              reparameterised policy sample a~ (official ``dataset_prob``) | "elbo": one-sample ELBO at tanh(mu)
+  td_norm     "split": Eq. 10's two expectations, each a batch mean | "joint": one mean over kept source ∪ target (official)
+Which rows reach V, Q and pi (the filtered source rows dropped, or only zero-weighted in Q) is the
+source-sample treatment's ``drop_filtered`` (``dmc.agents.treatments``).
 """
 
 from __future__ import annotations
@@ -19,7 +29,7 @@ import numpy as np
 import optax
 from flax.training.train_state import TrainState
 
-from dmc.agents.cvae import CVAE, elbo
+from dmc.agents.cvae import CVAE, dataset_log_prob, elbo
 from dmc.agents.networks import GaussianActor, TwinQ, ValueNet, gaussian_log_prob
 
 
@@ -34,6 +44,23 @@ class IQLConfig:
     adv_clip: float = 100.0  # exp(beta * A) is clipped here
     steps: int = 1_000_000  # the actor's cosine schedule spans these
     cvae_lambda: float = 0.1  # lambda of Eq. 11 (0 turns the regulariser off)
+    actor_loss: str = "mse"  # "mse" (official) | "gaussian" (AWR log-likelihood with a learned sigma)
+    prior: str = "official"  # "official" (dataset_prob) | "elbo" (one-sample ELBO at tanh(mu))
+    prior_samples: int = 10  # latents in the official prior's logsumexp
+    prior_beta: float = 0.4  # the official prior's decoder variance is prior_beta / 4 = 0.1
+    td_norm: str = "split"  # "split" (Eq. 10 as written) | "joint" (official: one mean over the whole batch)
+
+    def __post_init__(self):
+        for name, allowed in (("actor_loss", ACTOR_LOSSES), ("prior", PRIORS), ("td_norm", TD_NORMS)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"IQLConfig.{name}: expected one of {', '.join(allowed)}, got {getattr(self, name)!r}")
+        if self.prior_samples < 1:
+            raise ValueError(f"IQLConfig.prior_samples: expected >= 1, got {self.prior_samples}")
+
+
+ACTOR_LOSSES = ("mse", "gaussian")
+PRIORS = ("official", "elbo")
+TD_NORMS = ("split", "joint")
 
 
 def iql_reward_scale(*datasets) -> float:
@@ -69,15 +96,44 @@ def init_iql(key, obs_dim: int, action_dim: int, cfg: IQLConfig, prior=None) -> 
     }
 
 
-def td_loss(q_pred, target, omega_src, n_src: int):
-    """Eq. 10: unweighted target TD^2 plus omega-weighted source TD^2, each a batch mean, per Q head.
+def td_loss(q_pred, target, omega_src, n_src: int, norm: str = "split"):
+    """Eq. 10: unweighted target TD^2 plus omega-weighted source TD^2, per Q head.
 
     ``q_pred`` is (2, n_src + n_tar) with the source rows first; ``omega_src`` is (n_src,).
+    ``norm="split"`` takes each term as its own batch mean (Eq. 10's two expectations);
+    ``"joint"`` one mean over all rows with target weight 1 (the official code's weighted loss).
     """
     td2 = (q_pred - target[None]) ** 2
+    if norm == "joint":
+        w = jnp.concatenate([omega_src, jnp.ones(td2.shape[1] - n_src, td2.dtype)])
+        return (w[None] * td2).mean(1).sum()
     src = (omega_src[None] * td2[:, :n_src]).mean(1)
     tar = td2[:, n_src:].mean(1)
     return (src + tar).sum()
+
+
+def bc_loss(mean, log_std, act, form: str):
+    """The per-row behaviour-cloning loss that AWR weights: ||tanh(mu) - a||^2 ("mse", the official
+    actor) or -log N(a; tanh(mu), exp(log_std)) ("gaussian")."""
+    if form == "mse":
+        return ((mean - act) ** 2).sum(-1)
+    return -gaussian_log_prob(mean, log_std, act)
+
+
+def policy_sample(mean, log_std, key):
+    """a~ = tanh(atanh(mean) + sigma eps), the reparameterised tanh-Gaussian sample the official prior
+    is evaluated at (its ``policy(state)`` rsample)."""
+    u = jnp.arctanh(jnp.clip(mean, -1.0 + 1e-6, 1.0 - 1e-6))
+    return jnp.tanh(u + jnp.exp(log_std) * jax.random.normal(key, mean.shape))
+
+
+def prior_log_lik(cfg: IQLConfig, model: CVAE, params, obs, mean, log_std, key, cvae_beta: float = 0.5):
+    """log pi_b^tar(pi(s)|s) of Eq. 11, per row, in the form ``cfg.prior`` names."""
+    if cfg.prior == "elbo":
+        return elbo(model, params, obs, mean, key, cvae_beta)
+    k_pi, k_z = jax.random.split(key)
+    return dataset_log_prob(model, params, obs, policy_sample(mean, log_std, k_pi), k_z,
+                            cfg.prior_samples, cfg.prior_beta)
 
 
 def make_update(cfg: IQLConfig, cvae_model: CVAE | None = None, cvae_beta: float = 0.5):
@@ -110,7 +166,7 @@ def make_update(cfg: IQLConfig, cvae_model: CVAE | None = None, cvae_beta: float
         target = jax.lax.stop_gradient(target)
 
         def q_loss_fn(p):
-            return td_loss(q_state.apply_fn(p, cat["obs"], cat["act"]), target, src["omega"], n_src)
+            return td_loss(q_state.apply_fn(p, cat["obs"], cat["act"]), target, src["omega"], n_src, cfg.td_norm)
 
         q_loss, g = jax.value_and_grad(q_loss_fn)(q_state.params)
         q_state = q_state.apply_gradients(grads=g)
@@ -120,24 +176,40 @@ def make_update(cfg: IQLConfig, cvae_model: CVAE | None = None, cvae_beta: float
 
         def actor_loss_fn(p):
             mean, log_std = actor.apply_fn(p, cat["obs"])
-            awr = -(weights * gaussian_log_prob(mean, log_std, cat["act"])).mean()
+            awr = (weights * bc_loss(mean, log_std, cat["act"], cfg.actor_loss)).mean()
             if not use_prior:
-                return awr, (awr, jnp.zeros(()))
-            log_b = elbo(cvae_model, cvae_params, cat["obs"], mean, k_prior, cvae_beta).mean()
-            return awr - cfg.cvae_lambda * log_b, (awr, log_b)
+                return awr, (awr, jnp.zeros(()), log_std)
+            log_b = prior_log_lik(cfg, cvae_model, cvae_params, cat["obs"], mean, log_std, k_prior, cvae_beta).mean()
+            return awr - cfg.cvae_lambda * log_b, (awr, log_b, log_std)
 
-        (a_loss, (awr, log_b)), g = jax.value_and_grad(actor_loss_fn, has_aux=True)(actor.params)
+        (a_loss, (awr, log_b, log_std)), g = jax.value_and_grad(actor_loss_fn, has_aux=True)(actor.params)
         actor = actor.apply_gradients(grads=g)
 
         q_target = optax.incremental_update(q_state.params, state["q_target"], cfg.polyak)
         new = {**state, "q": q_state, "q_target": q_target, "v": v_state, "actor": actor, "key": key,
                "step": state["step"] + 1}
         metrics = {"v_loss": v_loss, "q_loss": q_loss, "actor_loss": a_loss, "awr_loss": awr,
-                   "prior_log_lik": log_b, "v_mean": v.mean(), "omega_mean": src["omega"].mean(),
-                   "omega_kept": (src["omega"] > 0).mean()}
+                   "prior_log_lik": log_b, "v_mean": v.mean(), "actor_std": jnp.exp(log_std).mean(),
+                   **batch_diagnostics(q_t, v, weights, src, n_src)}
         return new, metrics
 
     return update
+
+
+def batch_diagnostics(q, v, weights, src: dict, n_src: int) -> dict:
+    """What each evaluation logs about the batch the update saw: Q and V on its source and target
+    rows, the source TD weights (mean, share kept), the synthetic share of the kept source rows and
+    the AWR weights' quantiles. ``src["syn"]`` (1 for a synthetic row) and ``src["kept_frac"]`` (set
+by a treatment that drops the filtered rows) are optional."""
+    omega = src["omega"]
+    kept = (omega > 0).astype(jnp.float32)
+    syn = src.get("syn", jnp.zeros_like(omega))
+    qs = jnp.quantile(weights, jnp.array([0.1, 0.5, 0.9]))
+    return {"q_src": q[:n_src].mean(), "q_tar": q[n_src:].mean(), "v_src": v[:n_src].mean(),
+            "v_tar": v[n_src:].mean(), "omega_mean": omega.mean(),
+            "omega_kept": src.get("kept_frac", kept.mean()),  # share of the sampled source rows kept
+            "synthetic_share_kept": (syn * kept).sum() / jnp.maximum(kept.sum(), 1.0),
+            "awr_weight_p10": qs[0], "awr_weight_p50": qs[1], "awr_weight_p90": qs[2]}
 
 
 def prior_params(state: dict, use_prior: bool):

@@ -23,15 +23,16 @@ LEARNERS = ("iql", "srpo", "bosa")
 
 
 def make_learner(name: str, key, obs_dim: int, action_dim: int, hidden: tuple[int, ...] = (256, 256),
-                 steps: int = 1_000_000, cvae_lambda: float = 0.1, cvae_model=None, cvae_params=None
-                 ) -> tuple[dict, Callable]:
+                 steps: int = 1_000_000, cvae_lambda: float = 0.1, cvae_model=None, cvae_params=None,
+                 iql: dict | None = None) -> tuple[dict, Callable]:
     """The initial state and the pure update of learner ``name``.
 
     ``cvae_lambda`` is Eq. 11's lambda for IQL/SRPO and lambda_pi for BOSA; ``steps`` sets IQL's
-    actor schedule.
+    actor schedule; ``iql`` sets other ``IQLConfig`` fields (actor_loss, prior, td_norm, ...) of the
+    IQL-based learners (BOSA has its own actor and ignores them).
     """
     if name in ("iql", "srpo"):
-        cfg = IQLConfig(hidden=hidden, steps=steps, cvae_lambda=cvae_lambda)
+        cfg = IQLConfig(hidden=hidden, steps=steps, cvae_lambda=cvae_lambda, **(iql or {}))
         k_iql, k_disc = jax.random.split(key)
         state = init_iql(key if name == "iql" else k_iql, obs_dim, action_dim, cfg, prior=cvae_params)
         update = make_update(cfg, cvae_model)

@@ -14,6 +14,11 @@ and may change its rewards. Every algorithm's treatment is here, one branch each
                                                       omega = exp(d^) 1(d in the top 1-xi of the batch) (OTDF)
   bosa         target-dynamics log-lik (relative)     omega = 1(w > threshold), threshold log(0.01)     (BOSA)
 
+With ``drop_filtered`` (the default for the filtering kinds dmc, dmc-filter and otdf) the batch that
+leaves ``apply`` holds only the kept rows: the int(B (1 - xi)) highest-scoring ones, as
+``torch.topk`` picks them in the official DmC and OTDF code, so the filtered rows reach none of V, Q
+and pi. Without it every sampled row stays and the filtered ones only get omega = 0 in Q's loss.
+
 SRPO's reward shaping needs a discriminator trained during learning, so it lives in its learner
 (``dmc.agents.srpo``) with ``uniform`` here; BOSA's value penalty lives in ``dmc.agents.bosa``.
 Everything here is jnp with static shapes, so it runs inside the jitted, scanned training step.
@@ -24,9 +29,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import jax
 import jax.numpy as jnp
 
 KINDS = ("uniform", "dmc", "dmc-filter", "dara", "igdf", "otdf", "bosa")
+DROPPABLE = ("dmc", "dmc-filter", "otdf")  # the kinds whose official code selects rows before every loss
 BOSA_THRESHOLD = math.log(0.01)
 
 
@@ -54,18 +61,29 @@ class Treatment:
     threshold: float | None = None
     alpha: float = 1.0
     clip: float = 10.0
+    drop_filtered: bool = False
 
     def __post_init__(self):
         if self.kind not in KINDS:
             raise ValueError(f"unknown treatment {self.kind!r}; expected one of {', '.join(KINDS)}")
+        if self.drop_filtered and self.kind not in DROPPABLE:
+            raise ValueError(f"treatment {self.kind!r} filters nothing to drop; drop_filtered is for "
+                             f"{', '.join(DROPPABLE)}")
 
     def apply(self, src: dict) -> dict:
-        """The batch with ``omega`` set from its scores ``w`` (which it drops), rewards changed where the kind says."""
+        """The batch with ``omega`` set from its scores ``w`` (which it drops), rewards changed where the
+        kind says, and with ``drop_filtered`` only the kept rows (``kept_frac`` says how many)."""
         src = dict(src)
         w = src.pop("w")
         src["omega"] = self.omega(w)
         if self.kind == "dara":
             src["rew"] = self.reward(src["rew"], w)
+        if self.drop_filtered:
+            n = w.shape[0]
+            k = max(1, int(n * (1.0 - self.xi)))
+            _, idx = jax.lax.top_k(w, k)  # the official code's torch.topk(score, keep_batch_size)
+            src = {key: v[idx] for key, v in src.items()}
+            src["kept_frac"] = jnp.asarray(k / n, jnp.float32)
         return src
 
     def reward(self, rew, w):

@@ -28,6 +28,9 @@ class Algo:
     cvae_lambda_kinematic: float | None = None  # a different lambda under the kinematic shift (OTDF)
     prior_data: str = "target"  # the behaviour CVAE models "target" (Eq. 11) or "mix" = source ∪ target (BOSA)
     use_source: bool = True  # False: the learner never sees the source data (the target-only reference)
+    # the scores the diffusion model is trained on, if not the estimator's own (dmc-official)
+    diffusion_estimator: str | None = None
+    prior_trained: bool = True  # False: the behaviour CVAE keeps its random initialisation (dmc-official)
 
     def lambda_for(self, shift: str) -> float:
         """The policy-prior coefficient for a task with this shift."""
@@ -69,6 +72,13 @@ ALGOS = {
                             description="DmC with unconditional diffusion samples of the source ('w/o guidance')"),
     "dmc-classifier": Algo("dmc-classifier", "classifier-score", True, _DMC, 0.1,
                            description="DmC with DARA's classifier penalty mapped to (0, 1] instead of the k-NN score"),
+    # what the published DmC code effectively runs (docs/fidelity.md): raw-feature squared-L2 k-NN
+    # scores, the diffusion model's condition dropped (unconditional samples, labelled with the
+    # chi-percentile of the scores), a CVAE prior that is never trained
+    "dmc-official": Algo("dmc-official", "knn-raw", True, _DMC, 0.1, guidance=0.0, diffusion_estimator="knn",
+                         prior_trained=False,
+                         description="DmC as the published code runs it: raw squared-L2 k-NN, unconditional "
+                                     "diffusion samples with percentile labels, untrained CVAE prior"),
     "dmc-no-q-weight": Algo("dmc-no-q-weight", "knn", True, Treatment("dmc-filter", xi=0.5), 0.1,
                             description="DmC filtering the source TD without weighting it, omega = 1(w >= w_xi)"),
 }

@@ -21,11 +21,16 @@ def stage_key(stage: str, config: dict, inputs: dict[str, str]) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
+def stage_folder(stage: str, config: dict, inputs: dict[str, str], root: Path | None = None) -> Path:
+    """Where the stage with this config and these inputs lives (complete once its stage.json exists)."""
+    return (root or dmc_home() / "stages") / stage / stage_key(stage, config, inputs)
+
+
 def cached_stage(stage: str, config: dict, inputs: dict[str, str], compute: Callable[[Path], dict],
                  root: Path | None = None) -> tuple[Path, dict, bool]:
     """Run ``compute(folder) -> info`` unless the stage's folder is complete; return (folder, info, hit)."""
     key = stage_key(stage, config, inputs)
-    folder = (root or dmc_home() / "stages") / stage / key
+    folder = stage_folder(stage, config, inputs, root)
     marker = folder / "stage.json"
     if marker.exists():
         return folder, json.loads(marker.read_text())["info"], True

@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from dataclasses import asdict
@@ -22,6 +23,7 @@ from flax import serialization
 from dmc import __version__
 from dmc.agents import CVAE, CVAEConfig, make_learner, train_cvae
 from dmc.agents.iql import iql_reward_scale
+from dmc.agents.treatments import DROPPABLE, Treatment
 from dmc.data import Transitions, concatenate, load, write_hdf5
 from dmc.errors import DmcError
 from dmc.experiments.algos import Algo, get_algo
@@ -88,7 +90,10 @@ def _stage_diffusion(algo, source, scores, hashes, profile, seed, quiet,
     if data != "source":
         config["data"] = data
 
+    inputs = {"source": hashes["source"], "scores": hashes["scores"]} if data == "source" else {data: hashes[data]}
+
     def compute(folder: Path) -> dict:
+        _reuse_model(config, inputs, folder / "model.msgpack")
         synth, y = train_and_generate(source, scores, profile.diffusion, seed=seed, guidance=algo.guidance,
                                       checkpoint=folder / "model.msgpack", quiet=quiet,
                                       **profile.diffusion_overrides)
@@ -96,15 +101,41 @@ def _stage_diffusion(algo, source, scores, hashes, profile, seed, quiet,
         _save_npy(folder / "synthetic_scores.npy", np.asarray(y, np.float32))
         return {"n": len(synth)}
 
-    inputs = {"source": hashes["source"], "scores": hashes["scores"]} if data == "source" else {data: hashes[data]}
     folder, _, hit = cached_stage("diffusion", config, inputs, compute)
     _say(quiet, f"[diffusion] {'cached' if hit else 'trained'}: {folder}")
     return load(folder / "synthetic.hdf5"), np.load(folder / "synthetic_scores.npy", allow_pickle=False)
 
 
-def _stage_prior(target, hashes, profile, seed, quiet):
+def _reuse_model(config: dict, inputs: dict, dest: Path) -> None:
+    """Copy the trained model of a finished diffusion stage that differs from this one only in its
+    guidance into ``dest``: the classifier-free model is the same for every guidance (it is trained
+    with the condition dropped at random), so guided and unguided samples share one training run.
+    ``fit`` then resumes from the finished checkpoint and trains no further step."""
+    import shutil
+
+    from dmc.experiments.cache import stage_folder
+
+    if dest.exists():
+        return
+    for guidance in (None, 0.0):
+        if guidance == config.get("guidance"):
+            continue
+        other = stage_folder("diffusion", {**config, "guidance": guidance}, inputs)
+        if (other / "stage.json").exists() and (other / "model.msgpack").exists():
+            with atomic_path(dest) as tmp:
+                shutil.copyfile(other / "model.msgpack", tmp)
+            return
+
+
+def _stage_prior(target, hashes, profile, seed, quiet, trained: bool = True):
     cfg = CVAEConfig(hidden=profile.cvae_hidden, steps=profile.cvae_steps)
     model = CVAE(target.action_dim, cfg.hidden)
+    template = model.init(jax.random.PRNGKey(0), np.zeros((1, target.obs_dim), np.float32),
+                          np.zeros((1, target.action_dim), np.float32), jax.random.PRNGKey(0))
+    if not trained:  # dmc-official: the published code never trains its CVAE (train_DmC.py's guard)
+        key = jax.random.PRNGKey(seed)
+        return model, model.init(key, np.zeros((1, target.obs_dim), np.float32),
+                                 np.zeros((1, target.action_dim), np.float32), key)
 
     def compute(folder: Path) -> dict:
         _, params, losses = train_cvae(jax.random.PRNGKey(seed), target.observations, target.actions, cfg)
@@ -114,8 +145,6 @@ def _stage_prior(target, hashes, profile, seed, quiet):
 
     folder, _, hit = cached_stage("prior", {**asdict(cfg), "seed": seed}, {"target": hashes["target"]}, compute)
     _say(quiet, f"[prior] {'cached' if hit else 'trained'}: {folder}")
-    template = model.init(jax.random.PRNGKey(0), np.zeros((1, target.obs_dim), np.float32),
-                          np.zeros((1, target.action_dim), np.float32), jax.random.PRNGKey(0))
     return model, serialization.from_bytes(template, (folder / "cvae.msgpack").read_bytes())
 
 
@@ -155,6 +184,7 @@ def _prepare(t: Task, a: Algo, p: RunProfile, seed: int, data: dict, quiet: bool
     seconds["scores"] = time.time() - t0
 
     train_src, train_scores, train_tar = src, scores, tar
+    n_real = None  # rows of train_src from n_real on are synthetic
     if not a.use_source:  # the target-only reference: both halves of every batch come from the target
         train_src, train_scores = tar, np.ones(len(tar), np.float32)
     synth_scores = None
@@ -165,7 +195,19 @@ def _prepare(t: Task, a: Algo, p: RunProfile, seed: int, data: dict, quiet: bool
         seconds["diffusion"] = time.time() - t0
     elif a.diffusion:
         t0 = time.time()
-        synth, synth_scores = _stage_diffusion(a, src, scores, hashes, p, seed, quiet)
+        if a.diffusion_estimator is not None and a.diffusion_estimator != a.estimator:
+            # dmc-official: the model is trained on another estimator's scores and sampled without
+            # guidance; its samples are labelled with chi-percentiles of this algorithm's own scores
+            from dmc.diffusion import condition_values, get_profile
+
+            other = Algo(a.name, a.diffusion_estimator, True, a.treatment, 0.0)
+            d_scores, d_hash = _stage_scores(other, src, tar, hashes, p, quiet, seed)
+            synth, _ = _stage_diffusion(a, src, d_scores, {**hashes, "scores": d_hash}, p, seed, quiet)
+            kappa = get_profile(p.diffusion, **p.diffusion_overrides).kappa
+            synth_scores = condition_values(scores, len(synth), kappa, seed)
+        else:
+            synth, synth_scores = _stage_diffusion(a, src, scores, hashes, p, seed, quiet)
+        n_real = len(src)
         train_src = concatenate([src, synth])
         train_scores = np.concatenate([scores, synth_scores]).astype(np.float32)
         seconds["diffusion"] = time.time() - t0
@@ -184,14 +226,22 @@ def _prepare(t: Task, a: Algo, p: RunProfile, seed: int, data: dict, quiet: bool
             cvae_model, cvae_params = _stage_prior(mix, {"target": f"{hashes['source']}+{hashes['target']}"},
                                                    p, seed, quiet)
         else:
-            cvae_model, cvae_params = _stage_prior(tar, hashes, p, seed, quiet)
+            cvae_model, cvae_params = _stage_prior(tar, hashes, p, seed, quiet, trained=a.prior_trained)
     seconds["prior"] = time.time() - t0
 
     state, update = make_learner(a.learner, jax.random.PRNGKey(seed), src.obs_dim, src.action_dim, hidden=p.hidden,
-                                 steps=p.iql_steps, cvae_lambda=lam, cvae_model=cvae_model, cvae_params=cvae_params)
+                                 steps=p.iql_steps, cvae_lambda=lam, cvae_model=cvae_model, cvae_params=cvae_params,
+                                 iql=p.iql_fields())
     return {"seed": seed, "scores": scores, "synth_scores": synth_scores, "train_src": train_src,
             "train_scores": train_scores, "train_tar": train_tar, "reward_scale": reward_scale, "lam": lam,
-            "hashes": hashes, "seconds": seconds, "state": state, "update": update}
+            "hashes": hashes, "seconds": seconds, "state": state, "update": update, "n_real": n_real}
+
+
+def treatment_for(a: Algo, p: RunProfile) -> Treatment:
+    """The algorithm's source-sample treatment with the profile's ``drop_filtered`` where it applies."""
+    if a.treatment.kind in DROPPABLE:
+        return dataclasses.replace(a.treatment, drop_filtered=p.drop_filtered)
+    return a.treatment
 
 
 def _record(t: Task, a: Algo, p: RunProfile, data: dict, prep: dict, res: dict, seconds: dict, name: str,
@@ -200,9 +250,12 @@ def _record(t: Task, a: Algo, p: RunProfile, data: dict, prep: dict, res: dict, 
     record = {
         "task": t.name, "algo": a.name, "learner": a.learner, "cvae_lambda": prep["lam"],
         "reward_scale": prep["reward_scale"], "seed": prep["seed"], "profile": p.name,
-        "budgets": p.budgets(),
+        "budgets": p.budgets(), "treatment": asdict(treatment_for(a, p)),
+        "algo_fields": {"estimator": a.estimator, "diffusion": a.diffusion, "guidance": a.guidance,
+                        "diffusion_estimator": a.diffusion_estimator, "prior_trained": a.prior_trained},
         "normalized_score": res["normalized_score"],
-        "curve": [{"step": r["step"], "normalized": r["normalized"], "return_mean": r["return_mean"]}
+        "curve": [{k: r[k] for k in ("step", "normalized", "return_mean", "source_normalized",
+                                     "source_return_mean") if k in r}
                   for r in res["curve"]],
         "score_histograms": score_histograms(prep["scores"], prep["synth_scores"], a.estimator),
         "stage_seconds": seconds, "inputs": prep["hashes"], "source_file": str(data["src_path"]),
@@ -219,7 +272,8 @@ def _record(t: Task, a: Algo, p: RunProfile, data: dict, prep: dict, res: dict, 
 
 
 def _train_config(p: RunProfile, seed: int) -> TrainConfig:
-    return TrainConfig(steps=p.iql_steps, eval_every=p.eval_every, eval_episodes=p.eval_episodes, seed=seed)
+    return TrainConfig(steps=p.iql_steps, eval_every=p.eval_every, eval_episodes=p.eval_episodes, seed=seed,
+                       synthetic_fraction=p.synthetic_share())
 
 
 def run(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cpu", seed: int = 0,
@@ -253,8 +307,8 @@ def run(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cp
                                   "budgets": p.budgets()}, wandb=wandb)
     try:
         res = train_offline(prep["state"], prep["update"], prep["train_src"], prep["train_scores"],
-                            prep["train_tar"], t.target_domain, a.treatment, _train_config(p, seed), out, quiet,
-                            on_eval=tracker.log)
+                            prep["train_tar"], t.target_domain, treatment_for(a, p), _train_config(p, seed), out,
+                            quiet, on_eval=tracker.log, source_domain=t.source_domain, n_real=prep["n_real"])
     finally:
         tracker.close()
     seconds["train"] = time.time() - t0
@@ -300,8 +354,9 @@ def run_seeds(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile"
     try:
         results = train_offline_seeds([q["state"] for q in preps], preps[0]["update"],
                                       [q["train_src"] for q in preps], [q["train_scores"] for q in preps],
-                                      [q["train_tar"] for q in preps], t.target_domain, a.treatment,
-                                      _train_config(p, seeds[0]), group, quiet, [tr.log for tr in trackers])
+                                      [q["train_tar"] for q in preps], t.target_domain, treatment_for(a, p),
+                                      _train_config(p, seeds[0]), group, quiet, [tr.log for tr in trackers],
+                                      source_domain=t.source_domain, n_real=preps[0]["n_real"])
     finally:
         for tr in trackers:
             tr.close()

@@ -8,6 +8,7 @@ import hashlib
 import json
 from dataclasses import dataclass, field
 
+from dmc.agents.iql import ACTOR_LOSSES, PRIORS, TD_NORMS
 from dmc.errors import DmcError
 
 
@@ -43,11 +44,40 @@ class RunProfile:
     # source and target episodes), IQL's recipe for locomotion (Kostrikov et al., appendix); the
     # paper does not say whether DmC rescales, so the default leaves rewards as the simulator gives them
     reward_scale: str = "none"
+    # The learner's choices where the paper is silent: the defaults follow the authors' code
+    # (docs/fidelity.md); the other values are the toolkit's earlier readings, kept to measure against.
+    actor_loss: str = "mse"  # "mse" (official AWR-weighted MSE) | "gaussian" (AWR log-likelihood, learned sigma)
+    prior_form: str = "official"  # "official" (10-latent dataset_prob at a policy sample) | "elbo" (1-sample at tanh mu)
+    prior_samples: int = 10  # latents of the official prior
+    td_norm: str = "split"  # "split" (Eq. 10's two expectations) | "joint" (official: one mean over the batch)
+    drop_filtered: bool = True  # filtered source rows leave V, Q and pi (official) | only omega = 0 in Q
+    # share of each source batch drawn from the synthetic rows; -1 = uniform over real ∪ synthetic rows
+    # (the earlier behaviour: ~9% at 100k samples for 1M real). The official code's 1M samples for an
+    # N <= 1M source make it >= 0.5.
+    synthetic_fraction: float = 0.5
 
     def __post_init__(self):
         if self.reward_scale not in REWARD_SCALES:
             raise DmcError(f"profile field reward_scale: expected one of {', '.join(REWARD_SCALES)}, "
                            f"got {self.reward_scale!r}")
+        for name, allowed in (("actor_loss", ACTOR_LOSSES), ("prior_form", PRIORS), ("td_norm", TD_NORMS)):
+            if getattr(self, name) not in allowed:
+                raise DmcError(f"profile field {name}: expected one of {', '.join(allowed)}, "
+                               f"got {getattr(self, name)!r}")
+        if self.prior_samples < 1:
+            raise DmcError(f"profile field prior_samples: expected an integer >= 1, got {self.prior_samples}")
+        if not (self.synthetic_fraction == -1 or 0.0 <= self.synthetic_fraction <= 1.0):
+            raise DmcError(f"profile field synthetic_fraction: expected a share in [0, 1] or -1 (uniform over "
+                           f"real and synthetic rows), got {self.synthetic_fraction}")
+
+    def iql_fields(self) -> dict:
+        """The ``IQLConfig`` fields this profile sets."""
+        return {"actor_loss": self.actor_loss, "prior": self.prior_form, "prior_samples": self.prior_samples,
+                "td_norm": self.td_norm}
+
+    def synthetic_share(self) -> float | None:
+        """``TrainConfig.synthetic_fraction``: None for -1 (uniform over all rows)."""
+        return None if self.synthetic_fraction == -1 else float(self.synthetic_fraction)
 
     def budgets(self) -> dict:
         return {k: v for k, v in dataclasses.asdict(self).items() if k != "name"}
@@ -62,9 +92,10 @@ PROFILES = {
     # cpu: sized from per-step rates measured on the 2-core machines (BENCHMARKS.md) so that one DmC
     # task, all stages, fits ~30 min: diffusion W 512 for 10k steps + 100k Heun-32 samples (~9 min),
     # CVAE 10k steps (~2 min), 60k DmC steps (~11 min), k-NN (~1 min). Timed whole: 32 min on one core
-    # with the other core busy (BENCHMARKS.md, "One cpu-profile run").
+    # with the other core busy (BENCHMARKS.md, "One cpu-profile run"). The official prior's 10 latents
+    # cost 3.4x a 1-latent step on a core (bench/bench_learner_variants.py), so cpu takes 1.
     "cpu": RunProfile("cpu", diffusion="cpu", diffusion_overrides={"train_steps": 10_000, "num_samples": 100_000},
-                      iql_steps=60_000, eval_every=10_000, eval_episodes=10,
+                      iql_steps=60_000, eval_every=5_000, eval_episodes=10, prior_samples=1,
                       cvae_steps=10_000, classifier_steps=20_000, dynamics_steps=5_000),
     "paper": RunProfile("paper", diffusion="paper", iql_steps=1_000_000, eval_every=5_000, eval_episodes=10,
                         cvae_steps=10_000),

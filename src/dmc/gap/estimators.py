@@ -3,6 +3,8 @@
   name              algorithm        per-source-sample value (what its treatment consumes)
   knn               DmC, DmC-K       w_k in (0, 1], high = close to the target (Eq. 9)
   knn-conditional   (ablation)       the same with the conditional k-NN estimate
+  knn-raw           dmc-official     w_k from raw (unstandardised) features and squared L2 distances, as
+                                     the official compute_corresponding_score.py (faiss IndexFlatL2)
   classifier        DARA             Delta_r, DARA's reward penalty (high = source-like)
   classifier-score  dmc-classifier   Delta_r mapped to (0, 1] with Eq. 9's w = 1 / (1 + rho - min rho)
   contrastive       IGDF             h = sigmoid(phi(s, a) . psi(s')) in (0, 1), high = target-like
@@ -29,6 +31,7 @@ from dmc.errors import DmcError
 ESTIMATORS: dict[str, tuple[tuple[str, ...], bool, bool]] = {
     "knn": (("knn_k", "knn_exact"), False, True),
     "knn-conditional": (("knn_k", "knn_exact"), False, True),
+    "knn-raw": (("knn_k", "knn_exact"), False, True),
     "classifier": (("estimator_hidden", "classifier_steps", "classifier_noise"), True, False),
     "classifier-score": (("estimator_hidden", "classifier_steps", "classifier_noise"), True, True),
     "contrastive": (("estimator_hidden", "contrastive_steps", "contrastive_dim"), True, True),
@@ -70,6 +73,12 @@ def _values(name: str, source: Transitions, target: Transitions, profile, seed: 
 
         res = knn_scores(source, target, k=profile.knn_k, estimator=name, exact=profile.knn_exact)
         return np.asarray(res.scores, np.float32), {}
+    if name == "knn-raw":
+        from dmc.gap.knn import knn_scores, weights
+
+        res = knn_scores(source, target, k=profile.knn_k, standardize=False, exact=profile.knn_exact)
+        # log of squared distances is twice the log distance: rho doubles before Eq. 9's w = 1/(1 + rho^)
+        return np.asarray(weights(2.0 * res.rho), np.float32), {}
     if name in ("classifier", "classifier-score"):
         from dmc.gap.classifier import ClassifierConfig, classifier_score, train_domain_classifiers
 

@@ -36,36 +36,57 @@ class TrainConfig:
     batch_source: int = 128
     batch_target: int = 128
     seed: int = 0
+    # the share of each source batch drawn from the synthetic rows (None: uniform over real ∪ synthetic).
+    # The official DmC code adds max(N, 1M) samples to an N-row source buffer, so >= 1/2 of its draws
+    # are synthetic; 0.5 reproduces that share without generating 1M samples.
+    synthetic_fraction: float | None = None
 
 
-def _host_arrays(data: Transitions, scores: np.ndarray | None) -> dict:
+def _host_arrays(data: Transitions, scores: np.ndarray | None, n_real: int | None = None) -> dict:
+    """The arrays a batch is drawn from; with ``n_real`` the rows from there on are synthetic and
+    carry ``syn`` = 1 (for the synthetic-share diagnostics and ``synthetic_fraction``)."""
     out = {"obs": data.observations, "act": data.actions, "rew": data.rewards,
            "nxt": data.next_observations, "done": data.terminals}
     if scores is not None:
         out["w"] = np.asarray(scores, np.float32)
+    if n_real is not None:
+        out["syn"] = (np.arange(len(data)) >= n_real).astype(np.float32)
     return out
 
 
-def device_arrays(data: Transitions, scores: np.ndarray | None = None) -> dict:
-    return {k: jnp.asarray(v) for k, v in _host_arrays(data, scores).items()}
+def device_arrays(data: Transitions, scores: np.ndarray | None = None, n_real: int | None = None) -> dict:
+    return {k: jnp.asarray(v) for k, v in _host_arrays(data, scores, n_real).items()}
 
 
-def make_chunk(update: Callable, treatment: Treatment, cfg: TrainConfig, length: int, seed_axes=None):
+def sample_indices(key, n_rows: int, batch: int, n_real: int | None = None, synthetic_fraction: float | None = None):
+    """Row indices of one batch: uniform over all rows, or with ``synthetic_fraction`` f each row drawn
+    from the synthetic rows [n_real, n_rows) with probability f and from the real rows otherwise."""
+    if synthetic_fraction is None or n_real is None or n_real >= n_rows:
+        return jax.random.randint(key, (batch,), 0, n_rows)
+    k_u, k_real, k_syn = jax.random.split(key, 3)
+    real = jax.random.randint(k_real, (batch,), 0, n_real)
+    syn = jax.random.randint(k_syn, (batch,), n_real, n_rows)
+    return jnp.where(jax.random.uniform(k_u, (batch,)) < synthetic_fraction, syn, real)
+
+
+def make_chunk(update: Callable, treatment: Treatment, cfg: TrainConfig, length: int, seed_axes=None,
+               n_real: int | None = None):
     """jit(scan) of ``length`` steps: sample, weight the source batch, update.
 
     With ``seed_axes = (src_axes, tar_axes)`` (dicts of 0 or None per array) the chunk is vmapped over
-    a leading seed axis of the state and of the arrays marked 0: several seeds in one call.
+    a leading seed axis of the state and of the arrays marked 0: several seeds in one call. ``n_real``:
+    the source rows before it are real, the rest synthetic (``cfg.synthetic_fraction``).
     """
 
-    def sample(key, arrays, n):
-        idx = jax.random.randint(key, (n,), 0, arrays["obs"].shape[0])
+    def sample(key, arrays, n, real=None, frac=None):
+        idx = sample_indices(key, arrays["obs"].shape[0], n, real, frac)
         return {k: v[idx] for k, v in arrays.items()}
 
     def body(carry, _):
         state, src_all, tar_all = carry
         key, k_src, k_tar = jax.random.split(state["key"], 3)
         state = {**state, "key": key}
-        src = treatment.apply(sample(k_src, src_all, cfg.batch_source))
+        src = treatment.apply(sample(k_src, src_all, cfg.batch_source, n_real, cfg.synthetic_fraction))
         tar = sample(k_tar, tar_all, cfg.batch_target)
         state, metrics = update(state, src, tar)
         return (state, src_all, tar_all), metrics
@@ -103,11 +124,13 @@ def stack_states(states: list[dict]) -> dict:
     return jax.tree.unflatten(treedef, [jnp.stack(xs) for xs in zip(*leaves)])
 
 
-def seed_arrays(datasets: list[Transitions], scores: list | None = None) -> tuple[dict, dict]:
+def seed_arrays(datasets: list[Transitions], scores: list | None = None,
+                n_real: int | None = None) -> tuple[dict, dict]:
     """The device arrays of several seeds' datasets and their vmap axes: an array that every seed
     shares (the real source data, the target data) is held once (axis None), the others (synthetic
     samples, seed-dependent scores) are stacked on a leading seed axis (axis 0)."""
-    per = [_host_arrays(d, None if scores is None else s) for d, s in zip(datasets, scores or [None] * len(datasets))]
+    per = [_host_arrays(d, None if scores is None else s, n_real)
+           for d, s in zip(datasets, scores or [None] * len(datasets))]
     arrays, axes = {}, {}
     for k in per[0]:
         first = per[0][k]
@@ -132,15 +155,20 @@ def train_offline(
     out: "str | Path",
     quiet: bool = False,
     on_eval: Callable[[dict], None] | None = None,
+    source_domain: str | None = None,
+    n_real: int | None = None,
 ) -> dict:
     """Train from ``state`` (or resume from ``out/checkpoint.msgpack``); return the summary.
 
     The summary has ``normalized_score: {last, best}`` and the learning ``curve`` (one row per
-    evaluation: step, return mean/std, normalized score, mean losses of the chunk). ``on_eval(row)``
-    is called with each new row once it is checkpointed (logging; not called for resumed rows).
+    evaluation: step, return mean/std, normalized score, mean losses and batch diagnostics of the
+    chunk; with ``source_domain`` also the return there, ``source_return_mean``/``source_normalized``,
+    which says whether a collapse in the target is the shift or instability). ``on_eval(row)`` is
+    called with each new row once it is checkpointed (logging; not called for resumed rows).
+    ``n_real``: rows of ``source`` from there on are synthetic.
     """
     return train_offline_seeds([state], update, [source], [source_scores], [target], eval_domain, treatment, cfg,
-                               out, quiet, None if on_eval is None else [on_eval])[0]
+                               out, quiet, None if on_eval is None else [on_eval], source_domain, n_real)[0]
 
 
 def train_offline_seeds(
@@ -155,6 +183,8 @@ def train_offline_seeds(
     out: "str | Path",
     quiet: bool = False,
     on_evals: list[Callable[[dict], None]] | None = None,
+    source_domain: str | None = None,
+    n_real: int | None = None,
 ) -> list[dict]:
     """``train_offline`` for several seeds at once, their updates vmapped in one jitted call.
 
@@ -182,11 +212,11 @@ def train_offline_seeds(
     write_text_atomic(out / "train_config.json", json.dumps({**asdict(cfg), "treatment": asdict(treatment),
                                                              "vmapped_seeds": n}, indent=2))
     if vmapped:
-        (src_all, src_axes), (tar_all, tar_axes) = seed_arrays(sources, source_scores), seed_arrays(targets)
-        run = make_chunk(update, treatment, cfg, cfg.eval_every, seed_axes=(src_axes, tar_axes))
+        (src_all, src_axes), (tar_all, tar_axes) = seed_arrays(sources, source_scores, n_real), seed_arrays(targets)
+        run = make_chunk(update, treatment, cfg, cfg.eval_every, seed_axes=(src_axes, tar_axes), n_real=n_real)
     else:
-        src_all, tar_all = device_arrays(sources[0], source_scores[0]), device_arrays(targets[0])
-        run = make_chunk(update, treatment, cfg, cfg.eval_every)
+        src_all, tar_all = device_arrays(sources[0], source_scores[0], n_real), device_arrays(targets[0])
+        run = make_chunk(update, treatment, cfg, cfg.eval_every, n_real=n_real)
     act = jax.jit(lambda s, o: policy_action(s, o))
     done = int(np.max(state["step"]))
     bar = tqdm(total=cfg.steps, initial=done, disable=quiet, desc="train" if n == 1 else f"train x{n} seeds",
@@ -200,6 +230,9 @@ def train_offline_seeds(
             s_i = {"actor": jax.tree.map(lambda x: x[i], state["actor"])} if vmapped else state
             m_i = {k: float(v[i] if vmapped else v) for k, v in metrics.items()}
             ev = evaluate_policy(eval_domain, lambda o: act(s_i, o), cfg.eval_episodes)
+            if source_domain is not None:
+                ev_src = evaluate_policy(source_domain, lambda o: act(s_i, o), cfg.eval_episodes)
+                ev.update({f"source_{k}": v for k, v in ev_src.items()})
             rows.append({"step": done, **ev, **m_i, "seconds": time.time() - t0})
             curves[i].append(rows[-1])
         _save(ckpt, state, curves, vmapped)
