@@ -126,7 +126,7 @@ def test_markdown_layout_bold_and_totals(store):
     assert rows[4][2:] == ["50.0", "**70.0**"]  # Walker (DmC only) is left out of the totals
     assert "over the 2 of 3 tasks where every algorithm shown has a result" in md
     assert "population std (ddof=0)" in md and "over 3 seeds" in md
-    best = md_table(md, "### Profile cpu: gravity shift, best evaluation")
+    best = md_table(md, "### Profile cpu: gravity shift, best evaluation (the paper's metric: mean over seeds of each seed's best)")
     assert best[1][2:] == ["35.0±0.0", "**40.0±8.2**"]  # DmC wins Ant-mr-e at the best evaluation
     assert best[4][2:] == ["60.0", "**110.0**"]
     kin = md_table(md, "### Profile cpu: kinematic shift, last evaluation")

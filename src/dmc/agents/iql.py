@@ -15,6 +15,7 @@ of ``IQLConfig`` so the other reading stays reachable (docs/fidelity.md):
   prior       "official": log sum_m N(a~; D(s, z_m), 0.1) over m = 1..10 latents z_m ~ q(z|s, a~) at a
               reparameterised policy sample a~ (official ``dataset_prob``) | "elbo": one-sample ELBO at tanh(mu)
   td_norm     "split": Eq. 10's two expectations, each a batch mean | "joint": one mean over kept source ∪ target (official)
+  prior_states "all": the prior on source ∪ target states (Eq. 11, official) | "target": on target states only
 Which rows reach V, Q and pi (the filtered source rows dropped, or only zero-weighted in Q) is the
 source-sample treatment's ``drop_filtered`` (``dmc.agents.treatments``).
 """
@@ -49,9 +50,13 @@ class IQLConfig:
     prior_samples: int = 10  # latents in the official prior's logsumexp
     prior_beta: float = 0.4  # the official prior's decoder variance is prior_beta / 4 = 0.1
     td_norm: str = "split"  # "split" (Eq. 10 as written) | "joint" (official: one mean over the whole batch)
+    # the states the prior is averaged over: "all" = source ∪ target (Eq. 11 and the official code) |
+    # "target": the target rows only, where the CVAE was trained (not in the paper; a diagnosis switch)
+    prior_states: str = "all"
 
     def __post_init__(self):
-        for name, allowed in (("actor_loss", ACTOR_LOSSES), ("prior", PRIORS), ("td_norm", TD_NORMS)):
+        for name, allowed in (("actor_loss", ACTOR_LOSSES), ("prior", PRIORS), ("td_norm", TD_NORMS),
+                              ("prior_states", PRIOR_STATES)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"IQLConfig.{name}: expected one of {', '.join(allowed)}, got {getattr(self, name)!r}")
         if self.prior_samples < 1:
@@ -61,6 +66,7 @@ class IQLConfig:
 ACTOR_LOSSES = ("mse", "gaussian")
 PRIORS = ("official", "elbo")
 TD_NORMS = ("split", "joint")
+PRIOR_STATES = ("all", "target")
 
 
 def iql_reward_scale(*datasets) -> float:
@@ -179,7 +185,8 @@ def make_update(cfg: IQLConfig, cvae_model: CVAE | None = None, cvae_beta: float
             awr = (weights * bc_loss(mean, log_std, cat["act"], cfg.actor_loss)).mean()
             if not use_prior:
                 return awr, (awr, jnp.zeros(()), log_std)
-            log_b = prior_log_lik(cfg, cvae_model, cvae_params, cat["obs"], mean, log_std, k_prior, cvae_beta).mean()
+            log_b = prior_log_lik(cfg, cvae_model, cvae_params, cat["obs"], mean, log_std, k_prior, cvae_beta)
+            log_b = log_b[n_src:].mean() if cfg.prior_states == "target" else log_b.mean()
             return awr - cfg.cvae_lambda * log_b, (awr, log_b, log_std)
 
         (a_loss, (awr, log_b, log_std)), g = jax.value_and_grad(actor_loss_fn, has_aux=True)(actor.params)

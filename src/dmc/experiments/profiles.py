@@ -8,7 +8,7 @@ import hashlib
 import json
 from dataclasses import dataclass, field
 
-from dmc.agents.iql import ACTOR_LOSSES, PRIORS, TD_NORMS
+from dmc.agents.iql import ACTOR_LOSSES, PRIOR_STATES, PRIORS, TD_NORMS
 from dmc.errors import DmcError
 
 
@@ -50,6 +50,7 @@ class RunProfile:
     prior_form: str = "official"  # "official" (10-latent dataset_prob at a policy sample) | "elbo" (1-sample at tanh mu)
     prior_samples: int = 10  # latents of the official prior
     td_norm: str = "split"  # "split" (Eq. 10's two expectations) | "joint" (official: one mean over the batch)
+    prior_states: str = "all"  # "all" (Eq. 11: source ∪ target states) | "target" (where the CVAE was trained)
     drop_filtered: bool = True  # filtered source rows leave V, Q and pi (official) | only omega = 0 in Q
     # share of each source batch drawn from the synthetic rows; -1 = uniform over real ∪ synthetic rows
     # (the earlier behaviour: ~9% at 100k samples for 1M real). The official code's 1M samples for an
@@ -60,7 +61,8 @@ class RunProfile:
         if self.reward_scale not in REWARD_SCALES:
             raise DmcError(f"profile field reward_scale: expected one of {', '.join(REWARD_SCALES)}, "
                            f"got {self.reward_scale!r}")
-        for name, allowed in (("actor_loss", ACTOR_LOSSES), ("prior_form", PRIORS), ("td_norm", TD_NORMS)):
+        for name, allowed in (("actor_loss", ACTOR_LOSSES), ("prior_form", PRIORS), ("td_norm", TD_NORMS),
+                              ("prior_states", PRIOR_STATES)):
             if getattr(self, name) not in allowed:
                 raise DmcError(f"profile field {name}: expected one of {', '.join(allowed)}, "
                                f"got {getattr(self, name)!r}")
@@ -73,7 +75,7 @@ class RunProfile:
     def iql_fields(self) -> dict:
         """The ``IQLConfig`` fields this profile sets."""
         return {"actor_loss": self.actor_loss, "prior": self.prior_form, "prior_samples": self.prior_samples,
-                "td_norm": self.td_norm}
+                "td_norm": self.td_norm, "prior_states": self.prior_states}
 
     def synthetic_share(self) -> float | None:
         """``TrainConfig.synthetic_fraction``: None for -1 (uniform over all rows)."""

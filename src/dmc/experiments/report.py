@@ -270,8 +270,15 @@ COMPARISON_NOTE = ("The paper's numbers are its Tables 1 and 5 (1M training step
 # ---- rendering -------------------------------------------------------------------------------------
 
 
+VARIANT_LABELS = {
+    "last": "last evaluation",
+    # the DmC paper's tables are this: each seed's best of ~100 evaluations, averaged over seeds
+    "best": "best evaluation (the paper's metric: mean over seeds of each seed's best)",
+}
+
+
 def _title(t: dict) -> str:
-    return f"Profile {t['profile']}: {t['shift']} shift, {t['variant']} evaluation"
+    return f"Profile {t['profile']}: {t['shift']} shift, {VARIANT_LABELS.get(t['variant'], t['variant'])}"
 
 
 def _notes(t: dict, pm: str) -> tuple[str, str]:
@@ -279,6 +286,10 @@ def _notes(t: dict, pm: str) -> tuple[str, str]:
     over = _n(t["seeds"], "seed") if t["seeds"] else "the seeds (their number n shown in each cell)"
     caption = (f"Normalized score in the target domain at the {t['variant']} evaluation, mean {pm} std over {over}; "
                f"std is the population std (ddof=0). The best per row (by mean) is bold.")
+    if t["variant"] == "best":
+        caption += (" This is the metric of the paper's tables (each seed's best evaluation, averaged over seeds); "
+                    "the paper takes the best of ~100 evaluations over 1M steps, ours of fewer, so ours is lower "
+                    "for the same policy quality.")
     footnote = (f"Total Score: sum of the per-task means over the {t['n_complete']} of {_n(t['n_tasks'], 'task')} "
                 "where every algorithm shown has a result.")
     return caption, footnote

@@ -143,6 +143,20 @@ def seed_arrays(datasets: list[Transitions], scores: list | None = None,
     return arrays, axes
 
 
+def action_probe(data: Transitions, n_real: int | None = None, size: int = 2048) -> tuple[np.ndarray, np.ndarray]:
+    """A fixed sample of (observations, actions) of ``data``'s real rows (the first ``n_real``)."""
+    m = len(data) if n_real is None else n_real
+    idx = np.random.default_rng(0).choice(m, size=min(size, m), replace=False)
+    return data.observations[idx], data.actions[idx]
+
+
+def probe_mse(probe: tuple[np.ndarray, np.ndarray], act: Callable) -> float:
+    """Mean over rows of ||pi(s) - a||^2: how far the policy acts from the data's behaviour there
+    (on the target data, an offline measure that needs no simulator)."""
+    obs, actions = probe
+    return float(((np.asarray(act(obs)) - actions) ** 2).sum(-1).mean())
+
+
 def train_offline(
     state: dict,
     update: Callable,
@@ -218,6 +232,8 @@ def train_offline_seeds(
         src_all, tar_all = device_arrays(sources[0], source_scores[0], n_real), device_arrays(targets[0])
         run = make_chunk(update, treatment, cfg, cfg.eval_every, n_real=n_real)
     act = jax.jit(lambda s, o: policy_action(s, o))
+    probes = [action_probe(targets[i]) for i in range(n)]
+    src_probe = action_probe(sources[0], n_real)
     done = int(np.max(state["step"]))
     bar = tqdm(total=cfg.steps, initial=done, disable=quiet, desc="train" if n == 1 else f"train x{n} seeds",
                unit="step")
@@ -233,6 +249,8 @@ def train_offline_seeds(
             if source_domain is not None:
                 ev_src = evaluate_policy(source_domain, lambda o: act(s_i, o), cfg.eval_episodes)
                 ev.update({f"source_{k}": v for k, v in ev_src.items()})
+            ev["target_action_mse"] = probe_mse(probes[i], lambda o: act(s_i, o))
+            ev["source_action_mse"] = probe_mse(src_probe, lambda o: act(s_i, o))
             rows.append({"step": done, **ev, **m_i, "seconds": time.time() - t0})
             curves[i].append(rows[-1])
         _save(ckpt, state, curves, vmapped)
