@@ -106,6 +106,8 @@ def test_learner_switches_are_validated_and_reachable_by_set():
         get_run_profile("demo", prior_form="iwae")
     with pytest.raises(DmcError, match="synthetic_fraction"):
         get_run_profile("demo", synthetic_fraction=1.5)
+    with pytest.raises(DmcError, match="prior_lambda"):
+        get_run_profile("demo", prior_lambda=-0.5)
     o = parse_run_overrides(["actor_loss=gaussian", "prior_form=elbo", "drop_filtered=false",
                              "synthetic_fraction=-1", "td_norm=joint", "prior_samples=3"])
     p = get_run_profile("cpu", **o)
@@ -201,3 +203,7 @@ def test_dmc_official_and_dmc_share_one_diffusion_model_and_log_diagnostics(file
     assert 0 < row["target_action_mse"] < 12  # 3 action dims in [-1, 1]
     assert row["omega_kept"] == 0.5 and row["synthetic_share_kept"] > 0.5  # kept rows are mostly synthetic
     assert "source_normalized" in off["curve"][0]
+    # prior_lambda reaches the algorithms with a prior, and only those
+    strong = get_run_profile("demo", **TINY, prior_lambda=2.0)
+    assert run("hopper-gravity-m-m", "dmc-k", strong, **kw)["cvae_lambda"] == 2.0
+    assert run("hopper-gravity-m-m", "iql", strong, **kw)["cvae_lambda"] == 0.0

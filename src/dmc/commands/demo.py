@@ -1,4 +1,5 @@
-"""``dmc demo``: the job ``make demo`` runs — one small task end to end, DmC and IQL side by side.
+"""``dmc demo``: the job ``make demo`` runs — one small task end to end, DmC, IQL and IQL on the
+target data alone (``iql-target``, the bar a cross-domain method must clear) side by side.
 
 Datasets are made with the bundled behaviour policies, then each algorithm runs every stage on
 the ``demo`` profile. It ends with a table (last and best normalized score, stage times) and a
@@ -13,9 +14,10 @@ from dmc.commands import print_json
 
 
 def register(sub) -> None:
-    p = sub.add_parser("demo", help="one small task end to end: DmC and IQL side by side (demo profile)")
+    p = sub.add_parser("demo", help="one small task end to end: DmC, IQL and target-only IQL side by side (demo profile)")
     p.add_argument("--task", default="hopper-gravity-m-m")
-    p.add_argument("--algos", default="dmc,iql")
+    p.add_argument("--algos", default="dmc,iql,iql-target",
+                   help="comma-separated; iql-target (IQL on the target data alone) is the bar a cross-domain method must clear")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="runs/demo", help="folder for the demo's runs and figure")
     p.add_argument("--set", action="append", metavar="FIELD=VALUE",

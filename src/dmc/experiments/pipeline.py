@@ -220,6 +220,8 @@ def _prepare(t: Task, a: Algo, p: RunProfile, seed: int, data: dict, quiet: bool
     t0 = time.time()
     cvae_model, cvae_params = (None, None)
     lam = a.lambda_for(t.shift)
+    if p.prior_lambda != -1 and lam > 0:  # the profile's lambda, for the algorithms that have a prior
+        lam = float(p.prior_lambda)
     if lam > 0:
         if a.prior_data == "mix":  # BOSA's behaviour model of source ∪ target
             mix = concatenate([src, tar])

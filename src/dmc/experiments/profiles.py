@@ -56,6 +56,8 @@ class RunProfile:
     # (the earlier behaviour: ~9% at 100k samples for 1M real). The official code's 1M samples for an
     # N <= 1M source make it >= 0.5.
     synthetic_fraction: float = 0.5
+    # Eq. 11's lambda for every algorithm with a behaviour prior; -1 = each algorithm's own (dmc 0.1)
+    prior_lambda: float = -1.0
 
     def __post_init__(self):
         if self.reward_scale not in REWARD_SCALES:
@@ -66,6 +68,9 @@ class RunProfile:
             if getattr(self, name) not in allowed:
                 raise DmcError(f"profile field {name}: expected one of {', '.join(allowed)}, "
                                f"got {getattr(self, name)!r}")
+        if not (self.prior_lambda == -1 or self.prior_lambda >= 0):
+            raise DmcError(f"profile field prior_lambda: expected a value >= 0, or -1 for each algorithm's own, "
+                           f"got {self.prior_lambda}")
         if self.prior_samples < 1:
             raise DmcError(f"profile field prior_samples: expected an integer >= 1, got {self.prior_samples}")
         if not (self.synthetic_fraction == -1 or 0.0 <= self.synthetic_fraction <= 1.0):
