@@ -11,7 +11,7 @@ def register(sub) -> None:
     p.add_argument("--task", required=True, help="e.g. hopper-gravity-m-m")
     p.add_argument("--algo", default="dmc", help="dmc, iql, dara, bosa, srpo, igdf, otdf, or an ablation "
                    "(dmc-k, dmc-upsample-target, dmc-no-guidance, dmc-classifier, dmc-no-q-weight), or iql-target (IQL on the target data alone)")
-    p.add_argument("--profile", default="cpu", help="demo | cpu | paper")
+    p.add_argument("--profile", default="cpu", help="demo | cpu | long | paper")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--seeds", metavar="S,S,...", help="several seeds in one process, training vmapped "
                    "(e.g. 0,1,2); each seed still gets its own run folder and record. For accelerators: on a CPU, "

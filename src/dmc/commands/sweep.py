@@ -17,7 +17,7 @@ def register(sub) -> None:
     p.add_argument("--tasks", help="comma-separated, e.g. hopper-gravity-m-m,walker2d-kinematic-m-e")
     p.add_argument("--algos", help="comma-separated, e.g. dmc,iql,otdf")
     p.add_argument("--seeds", help="comma-separated, e.g. 0,1,2")
-    p.add_argument("--profile", help="demo | cpu | paper (default cpu)")
+    p.add_argument("--profile", help="demo | cpu | long | paper (default cpu)")
     p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a profile field in every run")
     p.add_argument("--backend", choices=["local", "ray"], help="local process pool (default) or Ray tasks")
     p.add_argument("--address", help="Ray cluster address (default: start a local Ray)")

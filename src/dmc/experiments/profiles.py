@@ -1,5 +1,6 @@
 """Run profiles: the budgets of every stage. ``demo`` minutes, ``cpu`` ≤ 30 min per DmC task on
-2 cores, ``paper`` the paper's and official code's budgets (for a GPU)."""
+2 cores, ``long`` the cpu stages with 300k learner steps, ``paper`` the paper's and official code's
+budgets (for a GPU)."""
 
 from __future__ import annotations
 
@@ -104,6 +105,11 @@ PROFILES = {
     "cpu": RunProfile("cpu", diffusion="cpu", diffusion_overrides={"train_steps": 10_000, "num_samples": 100_000},
                       iql_steps=60_000, eval_every=5_000, eval_episodes=10, prior_samples=1,
                       cvae_steps=10_000, classifier_steps=20_000, dynamics_steps=5_000),
+    # long: the cpu profile's stages (so its cached scores, diffusion samples and prior are reused)
+    # with 300k learner steps, evaluated every 10k: about 1.5 h of training per DmC run on a core
+    "long": RunProfile("long", diffusion="cpu", diffusion_overrides={"train_steps": 10_000, "num_samples": 100_000},
+                       iql_steps=300_000, eval_every=10_000, eval_episodes=10, prior_samples=1,
+                       cvae_steps=10_000, classifier_steps=20_000, dynamics_steps=5_000),
     "paper": RunProfile("paper", diffusion="paper", iql_steps=1_000_000, eval_every=5_000, eval_episodes=10,
                         cvae_steps=10_000),
 }
