@@ -22,6 +22,23 @@ import numpy as np
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
+def random_batches(n: int, obs_dim: int, act_dim: int, n_target: int = 5000) -> tuple[dict, dict]:
+    """Random source (with scores w) and target device arrays of the loop's layout: the update's cost
+    does not depend on the values."""
+    import jax.numpy as jnp
+
+    rng = np.random.default_rng(0)
+
+    def arrays(m, with_w):
+        d = {"obs": rng.normal(size=(m, obs_dim)), "act": rng.uniform(-1, 1, (m, act_dim)), "rew": rng.normal(size=m),
+             "nxt": rng.normal(size=(m, obs_dim)), "done": np.zeros(m)}
+        if with_w:
+            d["w"] = rng.uniform(size=m)
+        return {k: jnp.asarray(v, dtype=jnp.float32) for k, v in d.items()}
+
+    return arrays(n, True), arrays(n_target, False)
+
+
 def bench_jax(steps: int, prior: bool, obs_dim=11, act_dim=3, n=100_000, seeds: int = 1) -> float:
     """Update steps per second; with ``seeds`` > 1, seed-steps per second of ``seeds`` vmapped runs
     (each seed its own state and scores, the data shared, as ``dmc run --seeds`` trains them)."""
@@ -35,16 +52,7 @@ def bench_jax(steps: int, prior: bool, obs_dim=11, act_dim=3, n=100_000, seeds: 
     params = model.init(jax.random.PRNGKey(0), np.zeros((1, obs_dim), np.float32), np.zeros((1, act_dim), np.float32),
                         jax.random.PRNGKey(0)) if prior else None
     states = [init_iql(jax.random.PRNGKey(1 + i), obs_dim, act_dim, cfg, prior=params) for i in range(seeds)]
-    rng = np.random.default_rng(0)
-
-    def arrays(m, with_w):
-        d = {"obs": rng.normal(size=(m, obs_dim)), "act": rng.uniform(-1, 1, (m, act_dim)), "rew": rng.normal(size=m),
-             "nxt": rng.normal(size=(m, obs_dim)), "done": np.zeros(m)}
-        if with_w:
-            d["w"] = rng.uniform(size=m)
-        return {k: jax.numpy.asarray(v, dtype=jax.numpy.float32) for k, v in d.items()}
-
-    src, tar = arrays(n, True), arrays(5000, False)
+    src, tar = random_batches(n, obs_dim, act_dim)
     chunk = 500
     if seeds == 1:
         state = states[0]

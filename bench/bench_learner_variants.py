@@ -16,6 +16,8 @@ import time
 
 import numpy as np
 
+from bench_iql import random_batches  # bench/ is on sys.path when a bench script runs
+
 VARIANTS = {
     "landed (gaussian actor, 1-sample ELBO, filtered rows kept)":
         dict(iql={"actor_loss": "gaussian", "prior": "elbo"}, drop=False),
@@ -37,16 +39,7 @@ def bench(variant: dict, steps: int, obs_dim=11, act_dim=3, n=100_000) -> float:
     params = model.init(jax.random.PRNGKey(0), np.zeros((1, obs_dim), np.float32), np.zeros((1, act_dim), np.float32),
                         jax.random.PRNGKey(0))
     state = init_iql(jax.random.PRNGKey(1), obs_dim, act_dim, cfg, prior=params if lam > 0 else None)
-    rng = np.random.default_rng(0)
-
-    def arrays(m, with_w):
-        d = {"obs": rng.normal(size=(m, obs_dim)), "act": rng.uniform(-1, 1, (m, act_dim)), "rew": rng.normal(size=m),
-             "nxt": rng.normal(size=(m, obs_dim)), "done": np.zeros(m)}
-        if with_w:
-            d["w"] = rng.uniform(size=m)
-        return {k: jax.numpy.asarray(v, dtype=jax.numpy.float32) for k, v in d.items()}
-
-    src, tar = arrays(n, True), arrays(5000, False)
+    src, tar = random_batches(n, obs_dim, act_dim)
     chunk = 500
     run = make_chunk(make_update(cfg, model if lam > 0 else None), Treatment("dmc", drop_filtered=variant["drop"]),
                      TrainConfig(), chunk)

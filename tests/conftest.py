@@ -24,3 +24,16 @@ def otdf():
     if not OTDF.is_dir():
         pytest.skip(f"needs the shared OTDF fixtures at {OTDF} (../shared is absent)")
     return OTDF
+
+
+@pytest.fixture(scope="session")
+def random_policy_files(tmp_path_factory):
+    """source.hdf5 (600 hopper-source rows) and target.hdf5 (300 hopper-gravity rows) of the random
+    policy: the smallest files every algorithm runs end to end on."""
+    from dmc.benchmark import random_policy, rollout
+    from dmc.data import write_hdf5
+
+    d = tmp_path_factory.mktemp("random_policy_data")
+    write_hdf5(rollout("hopper-source", random_policy(3), size=600, seed=0), d / "source.hdf5")
+    write_hdf5(rollout("hopper-gravity", random_policy(3), size=300, seed=1), d / "target.hdf5")
+    return d

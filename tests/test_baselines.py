@@ -203,12 +203,9 @@ def test_algos_are_registered():
 
 
 # -- end to end ------------------------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def files(tmp_path_factory):
-    d = tmp_path_factory.mktemp("baseline_data")
-    write_hdf5(rollout("hopper-source", random_policy(3), size=600, seed=0), d / "source.hdf5")
-    write_hdf5(rollout("hopper-gravity", random_policy(3), size=300, seed=1), d / "target.hdf5")
-    return d
+@pytest.fixture
+def files(random_policy_files):
+    return random_policy_files
 
 
 TINY = dict(iql_steps=200, eval_every=100, eval_episodes=1, cvae_steps=50, cvae_hidden=32, hidden=(32, 32),

@@ -12,8 +12,6 @@ import pytest
 from dmc.agents import CVAE, IQLConfig, Treatment, init_iql, make_update, td_loss
 from dmc.agents.cvae import dataset_log_prob
 from dmc.agents.iql import bc_loss, policy_sample
-from dmc.benchmark import random_policy, rollout
-from dmc.data import write_hdf5
 from dmc.errors import DmcError
 from dmc.experiments import get_run_profile, run
 from dmc.experiments.pipeline import treatment_for
@@ -153,20 +151,13 @@ def test_every_switch_changes_the_update():
     assert not np.isclose(float(m["q_loss"]), float(base_m["q_loss"]))
 
 
-@pytest.fixture(scope="module")
-def files(tmp_path_factory):
-    d = tmp_path_factory.mktemp("official_data")
-    write_hdf5(rollout("hopper-source", random_policy(3), size=600, seed=0), d / "source.hdf5")
-    write_hdf5(rollout("hopper-gravity", random_policy(3), size=300, seed=1), d / "target.hdf5")
-    return d
-
-
 TINY = dict(iql_steps=100, eval_every=100, eval_episodes=1, cvae_steps=50, cvae_hidden=32, hidden=(32, 32),
             diffusion_overrides={"train_steps": 50, "width": 32, "blocks": 1, "num_samples": 200, "sample_steps": 4,
                                  "steps_per_call": 50, "batch_size": 64, "sample_batch": 200})
 
 
-def test_dmc_official_and_dmc_share_one_diffusion_model_and_log_diagnostics(files, tmp_path, monkeypatch):
+def test_dmc_official_and_dmc_share_one_diffusion_model_and_log_diagnostics(random_policy_files, tmp_path,
+                                                                           monkeypatch):
     """dmc trains the diffusion model once; dmc-no-guidance and dmc-official sample it unconditionally
     without training again; dmc-official labels its samples on its own (raw k-NN) score scale, keeps
     the CVAE untrained, and every record logs the diagnostics and the source-simulator return."""
@@ -175,6 +166,7 @@ def test_dmc_official_and_dmc_share_one_diffusion_model_and_log_diagnostics(file
     gen = importlib.import_module("dmc.diffusion.generate")  # the module (the package exports a function of that name)
     monkeypatch.setenv("DMC_HOME", str(tmp_path / "home"))
     p = get_run_profile("demo", **TINY)
+    files = random_policy_files
     kw = dict(seed=0, source=files / "source.hdf5", target=files / "target.hdf5", runs_dir=tmp_path, quiet=True)
     rec = run("hopper-gravity-m-m", "dmc", p, **kw)
     calls = []
