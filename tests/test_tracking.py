@@ -12,13 +12,17 @@ def test_tensorboard_scalars_are_written_per_evaluation(tmp_path):
     from tensorboard_reader import scalars
 
     t = Tracker(tmp_path, "run", {"algo": "dmc"})
-    t.log({"step": 100, "normalized": 12.5, "return_mean": 400.0, "q_loss": 0.25, "note": "x"})
-    t.log({"step": 200, "normalized": 20.0, "return_mean": 600.0, "q_loss": 0.125})
+    t.log({"step": 100, "normalized": 12.5, "return_mean": 400.0, "q_loss": 0.25, "note": "x",
+           "source_normalized": 3.0, "target_action_mse": 0.01})
+    t.log({"step": 200, "normalized": 20.0, "return_mean": 600.0, "q_loss": 0.125,
+           "source_normalized": 4.0, "target_action_mse": 0.02})
     t.close()
     got = scalars(tmp_path / "tb")
     assert got["eval/normalized"] == [(100, 12.5), (200, 20.0)]
     assert got["train/q_loss"] == [(100, 0.25), (200, 0.125)]
     assert "train/note" not in got  # only numbers become scalars
+    # the source-simulator return and the action distance to the data are evaluations too
+    assert got["eval/source_normalized"] == [(100, 3.0), (200, 4.0)] and "eval/target_action_mse" in got
 
 
 def test_wandb_without_the_package_says_how_to_install_it(tmp_path, monkeypatch):

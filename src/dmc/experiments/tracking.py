@@ -35,8 +35,7 @@ class Tracker:
         step = int(row["step"])
         scalars = {k: float(v) for k, v in row.items() if k != "step" and isinstance(v, (int, float))}
         for key, value in scalars.items():
-            self.tb.add_scalar(f"eval/{key}" if key in ("normalized", "return_mean", "return_std") else f"train/{key}",
-                               value, step)
+            self.tb.add_scalar(f"eval/{key}" if _is_eval(key) else f"train/{key}", value, step)
         self.tb.flush()
         if self.wandb is not None:
             self.wandb.log(scalars, step=step)
@@ -52,3 +51,10 @@ def _wandb_id(name: str) -> str:
     import hashlib
 
     return hashlib.sha1(name.encode()).hexdigest()[:16]
+
+
+def _is_eval(key: str) -> bool:
+    """Evaluation scalars (returns in either simulator, action distances to the data) vs the chunk's
+    training means."""
+    return key.removeprefix("source_") in ("normalized", "normalized_std", "return_mean", "return_std") \
+        or key.endswith("_action_mse")
