@@ -207,7 +207,7 @@ def batch_diagnostics(q, v, weights, src: dict, n_src: int) -> dict:
     """What each evaluation logs about the batch the update saw: Q and V on its source and target
     rows, the source TD weights (mean, share kept), the synthetic share of the kept source rows and
     the AWR weights' quantiles. ``src["syn"]`` (1 for a synthetic row) and ``src["kept_frac"]`` (set
-by a treatment that drops the filtered rows) are optional."""
+    by a treatment that drops the filtered rows) are optional."""
     omega = src["omega"]
     kept = (omega > 0).astype(jnp.float32)
     syn = src.get("syn", jnp.zeros_like(omega))

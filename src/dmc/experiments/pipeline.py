@@ -56,22 +56,16 @@ def dataset_path(domain: str, quality: str, profile: RunProfile, seed: int, role
     return path
 
 
-def compute_scores(algo: Algo, source: Transitions, target: Transitions, profile: RunProfile,
-                   seed: int = 0) -> np.ndarray:
-    from dmc.gap.estimators import estimate
+def _stage_scores(estimator: str | None, source, target, hashes, profile, quiet, seed=0) -> tuple[np.ndarray, str]:
+    """The gap estimator's scores of every source row (all ones without an estimator), cached."""
+    from dmc.gap.estimators import estimate, estimator_config
 
-    return estimate(algo.estimator, source, target, profile, seed).values
-
-
-def _stage_scores(algo, source, target, hashes, profile, quiet, seed=0) -> tuple[np.ndarray, str]:
-    from dmc.gap.estimators import estimator_config
-
-    if algo.estimator is None:
+    if estimator is None:
         return np.ones(len(source), np.float32), "ones"
-    config = estimator_config(algo.estimator, profile, seed)
+    config = estimator_config(estimator, profile, seed)
 
     def compute(folder: Path) -> dict:
-        w = compute_scores(algo, source, target, profile, seed)
+        w = estimate(estimator, source, target, profile, seed).values
         _save_npy(folder / "scores.npy", w)
         return {"n": len(w), "mean": float(w.mean())}
 
@@ -130,12 +124,13 @@ def _reuse_model(config: dict, inputs: dict, dest: Path) -> None:
 def _stage_prior(target, hashes, profile, seed, quiet, trained: bool = True):
     cfg = CVAEConfig(hidden=profile.cvae_hidden, steps=profile.cvae_steps)
     model = CVAE(target.action_dim, cfg.hidden)
-    template = model.init(jax.random.PRNGKey(0), np.zeros((1, target.obs_dim), np.float32),
-                          np.zeros((1, target.action_dim), np.float32), jax.random.PRNGKey(0))
+
+    def init(key):
+        return model.init(key, np.zeros((1, target.obs_dim), np.float32),
+                          np.zeros((1, target.action_dim), np.float32), key)
+
     if not trained:  # dmc-official: the published code never trains its CVAE (train_DmC.py's guard)
-        key = jax.random.PRNGKey(seed)
-        return model, model.init(key, np.zeros((1, target.obs_dim), np.float32),
-                                 np.zeros((1, target.action_dim), np.float32), key)
+        return model, init(jax.random.PRNGKey(seed))
 
     def compute(folder: Path) -> dict:
         _, params, losses = train_cvae(jax.random.PRNGKey(seed), target.observations, target.actions, cfg)
@@ -145,7 +140,7 @@ def _stage_prior(target, hashes, profile, seed, quiet, trained: bool = True):
 
     folder, _, hit = cached_stage("prior", {**asdict(cfg), "seed": seed}, {"target": hashes["target"]}, compute)
     _say(quiet, f"[prior] {'cached' if hit else 'trained'}: {folder}")
-    return model, serialization.from_bytes(template, (folder / "cvae.msgpack").read_bytes())
+    return model, serialization.from_bytes(init(jax.random.PRNGKey(0)), (folder / "cvae.msgpack").read_bytes())
 
 
 def score_histograms(scores: np.ndarray, synthetic: np.ndarray | None, estimator: str | None,
@@ -180,7 +175,7 @@ def _prepare(t: Task, a: Algo, p: RunProfile, seed: int, data: dict, quiet: bool
     src, tar, hashes = data["src"], data["tar"], dict(data["hashes"])
     seconds: dict[str, float] = {}
     t0 = time.time()
-    scores, hashes["scores"] = _stage_scores(a, src, tar, hashes, p, quiet, seed)
+    scores, hashes["scores"] = _stage_scores(a.estimator, src, tar, hashes, p, quiet, seed)
     seconds["scores"] = time.time() - t0
 
     train_src, train_scores, train_tar = src, scores, tar
@@ -200,8 +195,7 @@ def _prepare(t: Task, a: Algo, p: RunProfile, seed: int, data: dict, quiet: bool
             # guidance; its samples are labelled with chi-percentiles of this algorithm's own scores
             from dmc.diffusion import condition_values, get_profile
 
-            other = Algo(a.name, a.diffusion_estimator, True, a.treatment, 0.0)
-            d_scores, d_hash = _stage_scores(other, src, tar, hashes, p, quiet, seed)
+            d_scores, d_hash = _stage_scores(a.diffusion_estimator, src, tar, hashes, p, quiet, seed)
             synth, _ = _stage_diffusion(a, src, d_scores, {**hashes, "scores": d_hash}, p, seed, quiet)
             kappa = get_profile(p.diffusion, **p.diffusion_overrides).kappa
             synth_scores = condition_values(scores, len(synth), kappa, seed)
