@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import hashlib
 import os
 import tempfile
+import time
 from pathlib import Path
 
 
@@ -22,17 +24,78 @@ def atomic_path(path: "str | os.PathLike"):
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TMP_SUFFIX, dir=path.parent)
     os.close(fd)
     try:
         yield Path(tmp)
         with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; the file gets what open() would give it
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+TMP_SUFFIX = ".tmp"
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def remove_stale_temps(folder: "str | os.PathLike") -> list[Path]:
+    """Delete the hidden ``.NAME.*.tmp`` files an atomic write killed with -9 leaves behind.
+
+    Call it only while holding the folder's lock (``folder_lock``): a live writer's temp file looks the same."""
+    removed = []
+    folder = Path(folder)
+    if folder.is_dir():
+        for f in folder.glob(f".*{TMP_SUFFIX}"):
+            with contextlib.suppress(FileNotFoundError):
+                f.unlink()
+                removed.append(f)
+    return removed
+
+
+class FolderBusy(Exception):
+    """Another process holds the folder's lock (``folder_lock(..., wait=False)``)."""
+
+    def __init__(self, folder: Path, holder: str):
+        super().__init__(f"{folder} is in use by another process ({holder})")
+        self.folder, self.holder = folder, holder
+
+
+@contextlib.contextmanager
+def folder_lock(folder: "str | os.PathLike", wait: bool = True, poll: float = 0.5):
+    """Hold an exclusive ``flock`` on ``folder/.lock`` (created if missing) for the ``with`` block.
+
+    ``wait``: block until the other holder is done; else raise ``FolderBusy`` at once. The kernel drops
+    the lock when its process dies, so a killed run never leaves a folder locked."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    lock = folder / ".lock"
+    with open(lock, "a+") as f:
+        while True:
+            try:
+                fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if not wait:
+                    f.seek(0)
+                    raise FolderBusy(folder, f.read().strip() or "pid unknown") from None
+                time.sleep(poll)
+        f.seek(0)
+        f.truncate()
+        f.write(f"pid {os.getpid()}")
+        f.flush()
+        try:
+            yield folder
+        finally:
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
 
 
 def write_text_atomic(path: "str | os.PathLike", text: str) -> None:
