@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dmc.commands import print_json
+from dmc.commands import non_negative_int, print_json
 from dmc.errors import DmcError
 
 
@@ -12,7 +12,7 @@ def register(sub) -> None:
     p.add_argument("--algo", default="dmc", help="dmc, iql, dara, bosa, srpo, igdf, otdf, or an ablation "
                    "(dmc-k, dmc-upsample-target, dmc-no-guidance, dmc-classifier, dmc-no-q-weight), or iql-target (IQL on the target data alone)")
     p.add_argument("--profile", default="cpu", help="demo | cpu | long | paper")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--seeds", metavar="S,S,...", help="several seeds in one process, training vmapped "
                    "(e.g. 0,1,2); each seed still gets its own run folder and record. For accelerators: on a CPU, "
                    "one process per core is as fast (BENCHMARKS.md)")
@@ -35,6 +35,8 @@ def parse_seeds(text: str) -> list[int]:
         seeds = [int(x) for x in text.split(",") if x.strip()]
     except ValueError:
         raise DmcError(f"--seeds: expected comma-separated integers like 0,1,2, got {text!r}") from None
+    if any(s < 0 for s in seeds):
+        raise DmcError(f"--seeds: expected integers >= 0, got {text!r}")
     return seeds  # run_seeds rejects an empty or repeated list
 
 

@@ -10,8 +10,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
+import sys
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -24,12 +26,14 @@ from dmc import __version__
 from dmc.agents import CVAE, CVAEConfig, make_learner, train_cvae
 from dmc.agents.iql import iql_reward_scale
 from dmc.agents.treatments import DROPPABLE, Treatment
-from dmc.data import Transitions, concatenate, load, write_hdf5
+from dmc.data import Transitions, check_for_domain, concatenate, load, write_hdf5
 from dmc.errors import DmcError
 from dmc.experiments.algos import Algo, get_algo
 from dmc.experiments.cache import cached_stage
 from dmc.experiments.profiles import RunProfile, get_run_profile
+from dmc.experiments.runfolder import run_folder
 from dmc.experiments.tasks import Task, parse_task
+from dmc.names import check_name
 from dmc.paths import atomic_path, file_sha256, write_text_atomic
 from dmc.train import TrainConfig, train_offline, train_offline_seeds
 
@@ -45,14 +49,26 @@ def _save_npy(path: Path, array: np.ndarray) -> None:
 
 
 def dataset_path(domain: str, quality: str, profile: RunProfile, seed: int, role: str) -> Path:
-    """Make (or reuse) the dataset of ``quality`` in ``domain`` with the bundled behaviour policies."""
+    """Make (or reuse) the dataset of ``quality`` in ``domain`` with the bundled behaviour policies.
+
+    A made file's sha256 is kept beside it (``NAME.sha256``); a file that no longer has it is made again."""
     from dmc.benchmark.make import default_path, make_dataset
 
     size = profile.source_size if role == "source" else None
     episodes = profile.target_episodes if role == "target" else None
     path = default_path(domain, quality, seed, size, episodes)
+    stamp = path.with_name(path.name + ".sha256")
+    if path.exists():
+        digest = file_sha256(path)
+        if not stamp.exists():  # made by an older dmc: adopt it
+            write_text_atomic(stamp, digest)
+        elif stamp.read_text().strip() != digest:
+            print(f"[datasets] {path} changed since it was made (sha256 mismatch); making it again",
+                  file=sys.stderr, flush=True)
+            path.unlink()
     if not path.exists():
         make_dataset(domain, quality, size=size, episodes=episodes, seed=seed, out=path)
+        write_text_atomic(stamp, file_sha256(path))
     return path
 
 
@@ -87,10 +103,21 @@ def _stage_diffusion(algo, source, scores, hashes, profile, seed, quiet,
     inputs = {"source": hashes["source"], "scores": hashes["scores"]} if data == "source" else {data: hashes[data]}
 
     def compute(folder: Path) -> dict:
-        _reuse_model(config, inputs, folder / "model.msgpack")
-        synth, y = train_and_generate(source, scores, profile.diffusion, seed=seed, guidance=algo.guidance,
-                                      checkpoint=folder / "model.msgpack", quiet=quiet,
-                                      **profile.diffusion_overrides)
+        ckpt = folder / "model.msgpack"
+        _reuse_model(config, inputs, ckpt)
+
+        def fit_and_sample():
+            return train_and_generate(source, scores, profile.diffusion, seed=seed, guidance=algo.guidance,
+                                      checkpoint=ckpt, quiet=quiet, **profile.diffusion_overrides)
+
+        try:
+            synth, y = fit_and_sample()
+        except DmcError as e:  # a damaged partial checkpoint of a killed run: train from scratch
+            if not (ckpt.exists() and str(e).startswith(str(ckpt))):
+                raise
+            print(f"[diffusion] {e}; training from scratch", file=sys.stderr, flush=True)
+            ckpt.unlink()
+            synth, y = fit_and_sample()
         write_hdf5(synth, folder / "synthetic.hdf5")
         _save_npy(folder / "synthetic_scores.npy", np.asarray(y, np.float32))
         return {"n": len(synth)}
@@ -161,13 +188,34 @@ def score_histograms(scores: np.ndarray, synthetic: np.ndarray | None, estimator
 
 
 def _load_datasets(t: Task, p: RunProfile, source, target, quiet: bool) -> dict:
-    src_path = Path(source) if source else dataset_path(t.source_domain, t.source_quality, p, 0, "source")
-    tar_path = Path(target) if target else dataset_path(t.target_domain, t.target_quality, p, 0, "target")
-    src = load(src_path, domain=t.source_domain)
-    tar = load(tar_path, domain=t.target_domain)
+    src, src_path = _load_role(t.source_domain, t.source_quality, p, source, "source")
+    tar, tar_path = _load_role(t.target_domain, t.target_quality, p, target, "target")
     _say(quiet, f"[datasets] source {src_path} ({len(src)}), target {tar_path} ({len(tar)})")
     return {"src": src, "tar": tar, "src_path": src_path, "tar_path": tar_path,
             "hashes": {"source": file_sha256(src_path), "target": file_sha256(tar_path)}}
+
+
+def _load_role(domain: str, quality: str, p: RunProfile, given, role: str) -> tuple[Transitions, Path]:
+    """A given file, or the made dataset of the cache, checked against the task (``check_for_domain``:
+    another robot's or the other role's data is refused, actions out of bounds and small files warn).
+    A made file that no longer loads is said in one line and made again; a given file's error is the user's."""
+    if given:
+        path = Path(given)
+        data = load(path, domain=domain)
+    else:
+        path = dataset_path(domain, quality, p, 0, role)
+        try:
+            data = load(path, domain=domain)
+        except DmcError as e:
+            print(f"[datasets] the made {role} dataset {path} does not load ({e}); making it again",
+                  file=sys.stderr, flush=True)
+            path.unlink(missing_ok=True)
+            path = dataset_path(domain, quality, p, 0, role)
+            data = load(path, domain=domain)
+    batch = TrainConfig.batch_source if role == "source" else TrainConfig.batch_target
+    for warning in check_for_domain(data, path, domain, role, batch_size=batch):
+        print(f"[datasets] warning: {warning}", file=sys.stderr, flush=True)
+    return data, path
 
 
 def _prepare(t: Task, a: Algo, p: RunProfile, seed: int, data: dict, quiet: bool) -> dict:
@@ -259,12 +307,20 @@ def _record(t: Task, a: Algo, p: RunProfile, data: dict, prep: dict, res: dict, 
     }
     write_text_atomic(out / "result.json", json.dumps(record, indent=2))
     if publish is not None:
+        check_name(p.name, "profile name")
         (Path(publish) / p.name).mkdir(parents=True, exist_ok=True)
         write_text_atomic(Path(publish) / p.name / f"{name}.json", json.dumps(record, indent=2))
     with open(out / "metrics.jsonl", "w") as f:
         for row in res["curve"]:
             f.write(json.dumps(row) + "\n")
     return record
+
+
+def manifest(t: Task, a: Algo, p: RunProfile, seed: int, data: dict) -> dict:
+    """What a run is made from (``run.json``): a run folder is resumed only by a run with the same."""
+    return {"task": t.name, "algo": a.name, "seed": seed, "profile": p.name, "budgets": p.budgets(),
+            "inputs": {k: data["hashes"][k] for k in ("source", "target")},
+            "treatment": asdict(treatment_for(a, p)), "learner": a.learner}
 
 
 def _train_config(p: RunProfile, seed: int) -> TrainConfig:
@@ -286,29 +342,30 @@ def run(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cp
     t = parse_task(task) if isinstance(task, str) else task
     a = get_algo(algo)
     p = get_run_profile(profile)
-    name = name or f"{t.name}-{a.name}-{p.name}-s{seed}"
+    name = check_name(name, "--name") if name else f"{t.name}-{a.name}-{p.name}-s{seed}"
     out = Path(runs_dir) / name
-    out.mkdir(parents=True, exist_ok=True)
 
     t0 = time.time()
     data = _load_datasets(t, p, source, target, quiet)
     seconds = {"datasets": time.time() - t0}
-    prep = _prepare(t, a, p, seed, data, quiet)
-    seconds.update(prep["seconds"])
+    with run_folder(out, manifest(t, a, p, seed, data)):
+        prep = _prepare(t, a, p, seed, data, quiet)
+        seconds.update(prep["seconds"])
 
-    t0 = time.time()
-    _say(quiet, f"[train] {a.name} ({a.learner}): {p.iql_steps} steps, evaluation every {p.eval_every} "
-                f"in {t.target_domain}")
-    tracker = Tracker(out, name, {"task": t.name, "algo": a.name, "seed": seed, "profile": p.name,
-                                  "budgets": p.budgets()}, wandb=wandb)
-    try:
-        res = train_offline(prep["state"], prep["update"], prep["train_src"], prep["train_scores"],
-                            prep["train_tar"], t.target_domain, treatment_for(a, p), _train_config(p, seed), out,
-                            quiet, on_eval=tracker.log, source_domain=t.source_domain, n_real=prep["n_real"])
-    finally:
-        tracker.close()
-    seconds["train"] = time.time() - t0
-    return _record(t, a, p, data, prep, res, seconds, name, out, publish)
+        t0 = time.time()
+        _say(quiet, f"[train] {a.name} ({a.learner}): {p.iql_steps} steps, evaluation every {p.eval_every} "
+                    f"in {t.target_domain}")
+        tracker = Tracker(out, name, {"task": t.name, "algo": a.name, "seed": seed, "profile": p.name,
+                                      "budgets": p.budgets()}, wandb=wandb)
+        try:
+            res = train_offline(prep["state"], prep["update"], prep["train_src"], prep["train_scores"],
+                                prep["train_tar"], t.target_domain, treatment_for(a, p), _train_config(p, seed),
+                                out, quiet, on_eval=tracker.log, source_domain=t.source_domain,
+                                n_real=prep["n_real"])
+        finally:
+            tracker.close()
+        seconds["train"] = time.time() - t0
+        return _record(t, a, p, data, prep, res, seconds, name, out, publish)
 
 
 def run_seeds(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cpu",
@@ -336,27 +393,30 @@ def run_seeds(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile"
     t0 = time.time()
     data = _load_datasets(t, p, source, target, quiet)
     load_seconds = time.time() - t0
-    preps = [_prepare(t, a, p, seed, data, quiet) for seed in seeds]
     names = [f"{t.name}-{a.name}-{p.name}-s{seed}" for seed in seeds]
     outs = [Path(runs_dir) / n for n in names]
-    trackers = []
-    for seed, n, out in zip(seeds, names, outs):
-        out.mkdir(parents=True, exist_ok=True)
-        trackers.append(Tracker(out, n, {"task": t.name, "algo": a.name, "seed": seed, "profile": p.name,
-                                         "budgets": p.budgets()}, wandb=wandb))
-    _say(quiet, f"[train] {a.name} ({a.learner}) x {len(seeds)} seeds vmapped: {p.iql_steps} steps, evaluation "
-                f"every {p.eval_every} in {t.target_domain}")
-    t0 = time.time()
-    try:
-        results = train_offline_seeds([q["state"] for q in preps], preps[0]["update"],
-                                      [q["train_src"] for q in preps], [q["train_scores"] for q in preps],
-                                      [q["train_tar"] for q in preps], t.target_domain, treatment_for(a, p),
-                                      _train_config(p, seeds[0]), group, quiet, [tr.log for tr in trackers],
-                                      source_domain=t.source_domain, n_real=preps[0]["n_real"])
-    finally:
-        for tr in trackers:
-            tr.close()
-    train_seconds = time.time() - t0
-    return [_record(t, a, p, data, q, res, {"datasets": load_seconds, **q["seconds"], "train": train_seconds},
-                    n, out, publish, extra={"vmapped_seeds": seeds})
-            for q, res, n, out in zip(preps, results, names, outs)]
+    with contextlib.ExitStack() as claimed:
+        claimed.enter_context(run_folder(group, {**manifest(t, a, p, seeds[0], data), "seed": seeds}))
+        for seed, out in zip(seeds, outs):
+            claimed.enter_context(run_folder(out, {**manifest(t, a, p, seed, data), "vmapped_seeds": seeds}))
+        preps = [_prepare(t, a, p, seed, data, quiet) for seed in seeds]
+        trackers = []
+        for seed, n, out in zip(seeds, names, outs):
+            trackers.append(Tracker(out, n, {"task": t.name, "algo": a.name, "seed": seed, "profile": p.name,
+                                             "budgets": p.budgets()}, wandb=wandb))
+        _say(quiet, f"[train] {a.name} ({a.learner}) x {len(seeds)} seeds vmapped: {p.iql_steps} steps, "
+                    f"evaluation every {p.eval_every} in {t.target_domain}")
+        t0 = time.time()
+        try:
+            results = train_offline_seeds([q["state"] for q in preps], preps[0]["update"],
+                                          [q["train_src"] for q in preps], [q["train_scores"] for q in preps],
+                                          [q["train_tar"] for q in preps], t.target_domain, treatment_for(a, p),
+                                          _train_config(p, seeds[0]), group, quiet, [tr.log for tr in trackers],
+                                          source_domain=t.source_domain, n_real=preps[0]["n_real"])
+        finally:
+            for tr in trackers:
+                tr.close()
+        train_seconds = time.time() - t0
+        return [_record(t, a, p, data, q, res, {"datasets": load_seconds, **q["seconds"], "train": train_seconds},
+                        n, out, publish, extra={"vmapped_seeds": seeds})
+                for q, res, n, out in zip(preps, results, names, outs)]

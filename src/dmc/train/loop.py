@@ -10,7 +10,9 @@ uninterrupted run gives, because the chunk boundaries and the key stream are the
 
 from __future__ import annotations
 
+import hashlib
 import json
+import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -24,6 +26,7 @@ from flax import serialization
 from dmc.agents.iql import policy_action
 from dmc.agents.treatments import Treatment
 from dmc.data import Transitions
+from dmc.errors import DmcError
 from dmc.evaluate import evaluate_policy
 from dmc.paths import atomic_path, write_text_atomic
 
@@ -101,16 +104,30 @@ def make_chunk(update: Callable, treatment: Treatment, cfg: TrainConfig, length:
 
 
 def _save(path: Path, state, curves: list[list[dict]], vmapped: bool) -> None:
-    blob = {"state": serialization.to_state_dict(jax.device_get(state)),
-            "curve": json.dumps(curves if vmapped else curves[0])}
+    """The checkpoint carries the sha256 of its own payload, so a file changed in place is caught."""
+    payload = serialization.msgpack_serialize({"state": serialization.to_state_dict(jax.device_get(state)),
+                                               "curve": json.dumps(curves if vmapped else curves[0])})
+    blob = {"sha256": hashlib.sha256(payload).hexdigest(), "payload": payload}
     with atomic_path(path) as tmp:
         Path(tmp).write_bytes(serialization.msgpack_serialize(blob))
 
 
 def _load(path: Path, template, vmapped: bool):
-    blob = serialization.msgpack_restore(path.read_bytes())
-    curves = json.loads(blob["curve"])
-    return serialization.from_state_dict(template, blob["state"]), (curves if vmapped else [curves])
+    """(state, curves) from a checkpoint; a DmcError if it is damaged (a checkpoint of an older dmc,
+    without its own hash, loads as before)."""
+    try:
+        blob = serialization.msgpack_restore(path.read_bytes())
+        if "payload" in blob:
+            if hashlib.sha256(blob["payload"]).hexdigest() != blob["sha256"]:
+                raise DmcError(f"{path}: sha256 mismatch (the file changed since it was written)")
+            blob = serialization.msgpack_restore(blob["payload"])
+        curves = json.loads(blob["curve"])
+        state = serialization.from_state_dict(template, blob["state"])
+    except DmcError:
+        raise
+    except Exception as e:  # msgpack, JSON and tree-structure errors of a truncated or foreign file
+        raise DmcError(f"{path}: unreadable checkpoint ({type(e).__name__}: {e})") from None
+    return state, (curves if vmapped else [curves])
 
 
 def stack_states(states: list[dict]) -> dict:
@@ -222,7 +239,11 @@ def train_offline_seeds(
     state = stack_states(states) if vmapped else states[0]
     curves: list[list[dict]] = [[] for _ in range(n)]
     if ckpt.exists():
-        state, curves = _load(ckpt, state, vmapped)
+        try:
+            state, curves = _load(ckpt, state, vmapped)
+        except DmcError as e:
+            print(f"[train] {e}; starting the training over from step 0", file=sys.stderr, flush=True)
+            ckpt.unlink()
     write_text_atomic(out / "train_config.json", json.dumps({**asdict(cfg), "treatment": asdict(treatment),
                                                              "vmapped_seeds": n}, indent=2))
     if vmapped:
