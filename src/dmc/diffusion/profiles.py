@@ -43,12 +43,32 @@ class Profile:
     guidance: float = 1.2  # w of Eq. 5 (the official code's value; the paper does not state it)
     kappa: float = 90.0  # y = χ-th percentile of the source scores, χ ~ U[κ, 100]
 
+    def __post_init__(self):
+        for name in ("width", "blocks", "dim_t", "fourier_dim", "train_steps", "batch_size", "steps_per_call",
+                     "checkpoint_every", "sample_steps", "sample_batch"):
+            _check_positive(name, getattr(self, name))
+        if self.num_samples is not None:
+            _check_positive("num_samples", self.num_samples)
+        for name, lo, hi in (("cond_drop", 0.0, 1.0), ("ema_decay", 0.0, 1.0), ("kappa", 0.0, 100.0)):
+            v = getattr(self, name)
+            if not lo <= v <= hi:
+                raise DmcError(f"diffusion profile field {name} (--set diffusion.{name}=X): expected a value in "
+                               f"[{lo:g}, {hi:g}], got {v!r}")
+        if not self.lr > 0:
+            raise DmcError(f"diffusion profile field lr (--set diffusion.lr=X): expected a value > 0, got {self.lr!r}")
+
     def train_key(self) -> dict:
         """The fields a trained model depends on (a checkpoint is reused only if these match)."""
         return {k: v for k, v in dataclasses.asdict(self).items() if k in TRAIN_FIELDS}
 
     def samples_for(self, n_source: int) -> int:
         return max(n_source, 1_000_000) if self.num_samples is None else int(self.num_samples)
+
+
+def _check_positive(name: str, v) -> None:
+    if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+        raise DmcError(f"diffusion profile field {name} (--set diffusion.{name}=N): expected an integer >= 1, "
+                       f"got {v!r}")
 
 
 TRAIN_FIELDS = ("width", "blocks", "dim_t", "fourier_dim", "layer_norm", "matmul_dtype", "train_steps", "batch_size",

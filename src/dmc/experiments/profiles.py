@@ -14,6 +14,10 @@ from dmc.errors import DmcError
 
 
 REWARD_SCALES = ("none", "iql")
+# budgets, sizes and counts: 0 or less is never meant (a 0-step run would report an untrained policy)
+POSITIVE_INTS = ("target_episodes", "knn_k", "iql_steps", "eval_every", "eval_episodes", "cvae_steps", "cvae_hidden",
+                 "classifier_steps", "contrastive_steps", "contrastive_dim", "ot_chunk", "dynamics_ensemble",
+                 "dynamics_steps", "dynamics_hidden", "prior_samples")
 
 
 @dataclass(frozen=True)
@@ -72,8 +76,26 @@ class RunProfile:
         if not (self.prior_lambda == -1 or self.prior_lambda >= 0):
             raise DmcError(f"profile field prior_lambda: expected a value >= 0, or -1 for each algorithm's own, "
                            f"got {self.prior_lambda}")
-        if self.prior_samples < 1:
-            raise DmcError(f"profile field prior_samples: expected an integer >= 1, got {self.prior_samples}")
+        for name in POSITIVE_INTS:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise DmcError(f"profile field {name} (--set {name}=N): expected an integer >= 1, got {v!r}")
+        if self.source_size is not None and (not isinstance(self.source_size, int) or self.source_size < 1):
+            raise DmcError(f"profile field source_size (--set source_size=N): expected an integer >= 1, "
+                           f"got {self.source_size!r}")
+        for name in ("hidden", "estimator_hidden"):
+            v = getattr(self, name)
+            if not v or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in v):
+                raise DmcError(f"profile field {name} (--set {name}=256,256): expected one or more layer widths "
+                               f">= 1, got {v!r}")
+        if self.iql_steps % self.eval_every:
+            raise DmcError(f"profile fields iql_steps and eval_every: iql_steps ({self.iql_steps}) must be a "
+                           f"multiple of eval_every ({self.eval_every})")
+        if not self.classifier_noise >= 0:
+            raise DmcError(f"profile field classifier_noise: expected a value >= 0, got {self.classifier_noise}")
+        from dmc.diffusion.profiles import get_profile
+
+        get_profile(self.diffusion, **self.diffusion_overrides)  # its own checks, naming the field
         if not (self.synthetic_fraction == -1 or 0.0 <= self.synthetic_fraction <= 1.0):
             raise DmcError(f"profile field synthetic_fraction: expected a share in [0, 1] or -1 (uniform over "
                            f"real and synthetic rows), got {self.synthetic_fraction}")
