@@ -13,7 +13,7 @@ from pathlib import Path
 from dmc import __version__
 from dmc.benchmark.policies import load_policy, replay_sequence
 from dmc.benchmark.rollout import random_policy, rollout
-from dmc.data import concatenate, summarize, write_hdf5
+from dmc.data import concatenate, summarize, write_hdf5, write_npz
 from dmc.domains import get_domain
 from dmc.errors import DmcError
 from dmc.paths import dmc_home
@@ -24,6 +24,11 @@ SOURCE_SIZES = {"random": 1_000_000, "medium": 1_000_000, "medium-expert": 2_000
 TARGET_EPISODES = 5
 REPLAY_SIZES = {"hopper": 400_000, "walker2d": 300_000, "halfcheetah": 200_000, "ant": 300_000}
 NUM_ENVS = 8
+# Bumped when the contents made for the same arguments change, so that a cached file made by older
+# code is not reused: v2 marks each episode cut off by the end of a --size collection as a timeout
+# (v1 files glued up to NUM_ENVS - 1 unfinished episodes together at the end).
+DATASET_VERSION = "v2"
+OUT_FORMATS = {".hdf5": "hdf5", ".h5": "hdf5", ".npz": "npz"}
 
 
 def quality_name(quality: str) -> str:
@@ -38,7 +43,21 @@ def default_path(domain: str, quality: str, seed: int, size: int | None, episode
     """Cache path of a made dataset; the amount is resolved first so the CLI and pipeline agree."""
     size, episodes = resolve_amount(domain, quality, size, episodes)
     amount = f"n{size}" if size is not None else f"ep{episodes}"
-    return dmc_home() / "datasets" / f"{domain}-{quality}-{amount}-s{seed}.hdf5"
+    return dmc_home() / "datasets" / f"{domain}-{quality}-{amount}-s{seed}-{DATASET_VERSION}.hdf5"
+
+
+def out_format(out: "str | Path") -> str:
+    """'hdf5' or 'npz' as the output file's extension names; a DmcError for anything else."""
+    p = Path(out)
+    if p.is_dir():
+        raise DmcError(f"--out {out}: is a folder; expected a file name ending in .hdf5, .h5 or .npz")
+    if p.parent.exists() and not p.parent.is_dir():
+        raise DmcError(f"--out {out}: {p.parent} is a file, not a folder")
+    fmt = OUT_FORMATS.get(p.suffix)
+    if fmt is None:
+        raise DmcError(f"--out {out}: unknown extension {p.suffix or '(none)'!r}; expected .hdf5, .h5 (HDF5) "
+                       f"or .npz")
+    return fmt
 
 
 def resolve_amount(domain: str, quality: str, size: int | None, episodes: int | None):
@@ -97,12 +116,23 @@ def collect(domain: str, quality: str, size: int | None, episodes: int | None, s
 
 def make_dataset(domain: str, quality: str, size: int | None = None, episodes: int | None = None,
                  seed: int = 0, out: "str | Path | None" = None) -> tuple[Path, dict]:
-    """Roll out ``quality``'s policy in ``domain`` and write a D4RL-format HDF5 file atomically."""
+    """Roll out ``quality``'s policy in ``domain`` and write it atomically with D4RL key names.
+
+    ``out`` ending in ``.hdf5``/``.h5`` gives a D4RL-format HDF5 file, ``.npz`` a NumPy archive
+    (both read back by ``dmc.data.load``); any other name is refused before anything is collected.
+    """
     d = get_domain(domain)
     q = quality_name(quality)
+    if seed < 0:
+        raise DmcError(f"seed {seed}: expected an integer >= 0")
     size, episodes = resolve_amount(d.name, q, size, episodes)
-    data, policies = collect(d.name, q, size, episodes, seed)
     path = Path(out) if out is not None else default_path(d.name, q, seed, size, episodes)
-    meta = {"policy": ",".join(policies), "domain": d.name, "quality": q, "seed": seed, "dmc_version": __version__}
-    write_hdf5(data, path, metadata=meta)
+    fmt = out_format(path)
+    data, policies = collect(d.name, q, size, episodes, seed)
+    meta = {"policy": ",".join(policies), "domain": d.name, "quality": q, "seed": seed,
+            "dmc_version": __version__, "dataset_version": DATASET_VERSION}
+    if fmt == "npz":
+        write_npz(data, path, metadata=meta)
+    else:
+        write_hdf5(data, path, metadata=meta)
     return path, summarize(data.replace(metadata=meta, origin=str(path)))

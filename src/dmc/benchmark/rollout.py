@@ -40,7 +40,10 @@ def rollout(
     """Collect ``size`` transitions or ``episodes`` whole episodes (whichever is given).
 
     Deterministic in ``seed``: env resets and action noise come from generators seeded by it.
-    With ``size`` the last episode may be cut short (it is then neither terminal nor timeout).
+    Each episode's rows are contiguous, in the order the episodes ended. With ``size`` collection
+    stops at exactly ``size`` steps; every env's unfinished episode is then kept as one piece whose
+    last row is marked a timeout (terminals 0), so no two pieces read as one episode (as D4RL's
+    timeouts mark episodes cut by the time limit).
     """
     if (size is None) == (episodes is None):
         raise ValueError("give exactly one of size= or episodes=")
@@ -67,16 +70,21 @@ def rollout(
                     nxt, _ = env.reset(seed=seed * 1000 + n_resets)
                     n_resets += 1
                 obs[i] = nxt
+                if size is not None and total >= size:
+                    break  # exactly ``size`` steps: the envs after i do not step this round
             if episodes is not None and len(done_eps) >= episodes:
                 done_eps = done_eps[:episodes]
                 break
             if size is not None and total >= size:
-                done_eps.extend(_columns(b) for b in buf if b)
+                for b in buf:  # the unfinished episodes: mark each one's last row a timeout
+                    if b:
+                        b[-1] = b[-1][:5] + (True,) + b[-1][6:]
+                        done_eps.append(_columns(b))
                 break
     finally:
         for e in envs:
             e.close()
-    cols = [np.concatenate(c)[:size] for c in zip(*done_eps)]
+    cols = [np.concatenate(c) for c in zip(*done_eps)]
     return Transitions(
         observations=cols[0], actions=cols[1], rewards=cols[2], next_observations=cols[3],
         terminals=cols[4], timeouts=cols[5], qpos=cols[6], qvel=cols[7],

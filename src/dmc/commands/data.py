@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dmc.commands import print_json
+from dmc.commands import non_negative_int, positive_int, print_json
 
 
 def register(sub) -> None:
@@ -18,18 +18,18 @@ def register(sub) -> None:
     check = dsub.add_parser("check", help="validate against a domain and measure one-step dynamics fidelity")
     check.add_argument("file")
     check.add_argument("--domain", required=True)
-    check.add_argument("--sample", type=int, default=5000, help="transitions to simulate (default 5000)")
-    check.add_argument("--seed", type=int, default=0)
+    check.add_argument("--sample", type=positive_int, default=5000, help="transitions to simulate (default 5000)")
+    check.add_argument("--seed", type=non_negative_int, default=0)
     check.add_argument("--json", action="store_true")
     check.set_defaults(func=run_check)
 
     make = dsub.add_parser("make", help="roll out a behaviour policy into a D4RL-format file")
     make.add_argument("--domain", required=True)
     make.add_argument("--quality", required=True)
-    make.add_argument("--size", type=int, help="transitions (default: the quality's D4RL size)")
-    make.add_argument("--episodes", type=int, help="whole episodes instead of --size")
-    make.add_argument("--seed", type=int, default=0)
-    make.add_argument("--out", help="output .hdf5 (default: into the cache)")
+    make.add_argument("--size", type=positive_int, help="transitions (default: the quality's D4RL size)")
+    make.add_argument("--episodes", type=positive_int, help="whole episodes instead of --size")
+    make.add_argument("--seed", type=non_negative_int, default=0)
+    make.add_argument("--out", help="output .hdf5/.h5 (HDF5) or .npz, by its extension (default: into the cache)")
     make.add_argument("--json", action="store_true")
     make.set_defaults(func=run_make)
 

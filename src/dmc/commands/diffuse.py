@@ -12,7 +12,7 @@ import json
 import time
 from pathlib import Path
 
-from dmc.commands import print_json
+from dmc.commands import non_negative_int, positive_int, print_json
 
 
 def register(sub) -> None:
@@ -22,10 +22,10 @@ def register(sub) -> None:
     p.add_argument("--profile", default="demo", help="demo, cpu or paper (default demo)")
     p.add_argument("--out", help="output .hdf5 or .npz (default: into the cache)")
     p.add_argument("--guidance", type=float, help="guidance weight w of Eq. 5 (profile default 1.2; 0: unconditional)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--domain", help="check the source's widths and take the action bounds from this domain")
-    p.add_argument("--samples", type=int, help="number of samples (default: the profile's)")
-    p.add_argument("--train-steps", type=int, help="training steps (default: the profile's)")
+    p.add_argument("--samples", type=positive_int, help="number of samples (default: the profile's)")
+    p.add_argument("--train-steps", type=positive_int, help="training steps (default: the profile's)")
     p.add_argument("--set", action="append", metavar="FIELD=VALUE",
                    help="override a profile field, e.g. --set width=128 --set matmul_dtype=bfloat16 (repeatable)")
     p.add_argument("--model-out", help="also save the trained model (EMA weights, msgpack) here")

@@ -7,26 +7,26 @@ import json
 import time
 from pathlib import Path
 
-from dmc.commands import print_json
+from dmc.commands import non_negative_int, positive_int, print_json
 
 
 def register(sub) -> None:
     p = sub.add_parser("gap", help="k-NN domain-gap scores of source transitions against target data")
     p.add_argument("--source", required=True, help="source dataset (.hdf5, .npz or a Minari folder)")
     p.add_argument("--target", required=True, help="target dataset")
-    p.add_argument("--k", type=int, default=5, help="neighbour rank (default 5)")
+    p.add_argument("--k", type=positive_int, default=5, help="neighbour rank (default 5)")
     p.add_argument("--estimator", choices=["knn", "knn-conditional"], default="knn",
                    help="knn: s+a+s' (the paper's); knn-conditional: rho_sas - rho_sa (dynamics alone)")
     p.add_argument("--raw", action="store_true", help="raw features (the official code) instead of "
                    "standardising with the source statistics")
     p.add_argument("--exact", action="store_true", help="brute-force search (~24 min for 1M on 2 cores)")
-    p.add_argument("--nlist", type=int, help="IVF lists (default 2*sqrt(n))")
-    p.add_argument("--nprobe", type=int, help="IVF lists searched per query (default 4 from 1024 lists up, else 8; twice that for knn-conditional)")
+    p.add_argument("--nlist", type=positive_int, help="IVF lists (default 2*sqrt(n))")
+    p.add_argument("--nprobe", type=positive_int, help="IVF lists searched per query (default 4 from 1024 lists up, else 8; twice that for knn-conditional)")
     p.add_argument("--domain", help="check the datasets' widths against this domain")
     p.add_argument("--oracle-domain", help="also measure the true dynamics gap in this (target) domain's "
                    "simulator and how well the score ranks it")
-    p.add_argument("--oracle-sample", type=int, help="simulate only this many random source transitions")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--oracle-sample", type=positive_int, help="simulate only this many random source transitions")
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--out", help="score file (.npz or .hdf5; default: into the cache)")
     p.add_argument("--no-figures", action="store_true", help="do not save the PNG figures")
     p.add_argument("--json", action="store_true")
@@ -49,7 +49,7 @@ def input_hash(path: str) -> str:
 
 
 def run(args) -> int:
-    from dmc.data import load
+    from dmc.data import check_same_robot, load
     from dmc.errors import DmcError
     from dmc.gap import SearchConfig, knn_scores, oracle_gap, oracle_metrics
     from dmc.gap.figures import save_figures
@@ -62,6 +62,7 @@ def run(args) -> int:
     domain = args.domain or args.oracle_domain
     source = load(args.source, domain=domain)
     target = load(args.target, domain=domain)
+    check_same_robot(source, target, args.source, args.target)
     inputs = {
         "source": {"path": str(args.source), "sha256": input_hash(args.source), "n": len(source)},
         "target": {"path": str(args.target), "sha256": input_hash(args.target), "n": len(target)},

@@ -12,6 +12,7 @@ import numpy as np
 from dmc.data.load import check_domain
 from dmc.data.transitions import Transitions
 from dmc.domains import Domain, Simulator, get_domain
+from dmc.errors import DmcError
 
 
 def one_step_errors(data: Transitions, domain: "str | Domain", index: np.ndarray) -> np.ndarray:
@@ -29,6 +30,8 @@ def one_step_errors(data: Transitions, domain: "str | Domain", index: np.ndarray
 def fidelity(data: Transitions, domain: "str | Domain", sample: int | None = 5000, seed: int = 0) -> dict:
     """Median one-step MAE under ``domain`` and under its source domain (JSON-ready)."""
     d = get_domain(domain)
+    if sample is not None and sample < 1:
+        raise DmcError(f"sample {sample}: expected an integer >= 1 (or None for every transition)")
     data = check_domain(data, d)
     n = len(data)
     rng = np.random.default_rng(seed)

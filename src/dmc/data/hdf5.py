@@ -63,6 +63,47 @@ def _read_metadata(f: h5py.File) -> dict:
     return meta
 
 
+def available_memory() -> int:
+    """Bytes of memory available to this process now: ``MemAvailable`` of /proc/meminfo where there
+    is one, else the physical memory (``SC_PHYS_PAGES`` x ``SC_PAGE_SIZE``)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return 1 << 62  # unknown: do not refuse
+
+
+def _gib(n: int) -> str:
+    if n >= 2**30:
+        return f"{n / 2**30:.2f} GiB"
+    return f"{n / 2**20:.2f} MiB" if n >= 2**20 else f"{n / 1e3:.1f} kB"
+
+
+def check_declared_sizes(f: h5py.File, path: str, keys) -> None:
+    """Refuse, before reading anything, a file whose arrays declare more bytes than memory has
+    (a few KB of compressed HDF5 can declare 10^9 rows)."""
+    avail = available_memory()
+    total = 0
+    for key in keys:
+        node = f.get(key)
+        if not isinstance(node, h5py.Dataset) or node.shape is None:
+            continue
+        nbytes = int(np.prod(node.shape, dtype=np.float64)) * node.dtype.itemsize
+        total += nbytes
+        if nbytes > avail or total > avail:
+            what = f"declares shape {node.shape} {node.dtype} = {_gib(nbytes)}"
+            if nbytes <= avail:
+                what += f" (with the keys before it {_gib(total)})"
+            raise DatasetError(f"{what}, more than the {_gib(avail)} of memory available; "
+                               "expected a dataset that fits in memory", path, key)
+
+
 def read_hdf5(path: "str | os.PathLike") -> Transitions:
     """Read a D4RL-format file, or an ODRL/OTDF target file (no ``timeouts``)."""
     path = str(path)
@@ -70,9 +111,11 @@ def read_hdf5(path: "str | os.PathLike") -> Transitions:
         f = h5py.File(path, "r")
     except OSError as e:
         raise DatasetError(f"not a readable HDF5 file (empty, truncated or corrupt): {e}", path) from None
+    keys = _CORE + ("timeouts",) + tuple(f"infos/{k}" for k in OPTIONAL)
     with f:
+        check_declared_sizes(f, path, keys)
         arrays = {}
-        for key in _CORE + ("timeouts",) + tuple(f"infos/{k}" for k in OPTIONAL):
+        for key in keys:
             if key not in f:
                 if key in _CORE:
                     raise DatasetError("missing", path, key)

@@ -1,7 +1,11 @@
-"""NumPy .npz datasets with D4RL key names, read without pickle."""
+"""NumPy .npz datasets with D4RL key names, read without pickle.
+
+Metadata (policy, domain, seed, ...) is stored as one JSON string under the key ``metadata``.
+"""
 
 from __future__ import annotations
 
+import json
 import os
 import zipfile
 from pathlib import Path
@@ -13,12 +17,24 @@ from dmc.data.transitions import OPTIONAL, REQUIRED, DatasetError, Transitions
 from dmc.paths import atomic_path
 
 
+def _read_metadata(arr: np.ndarray) -> dict:
+    """The ``metadata`` key as written by ``write_npz`` (a JSON object string); {} for anything else."""
+    if arr.shape != () or arr.dtype.kind not in "US":
+        return {}
+    try:
+        meta = json.loads(str(arr[()]))
+    except ValueError:
+        return {}
+    return meta if isinstance(meta, dict) else {}
+
+
 def read_npz(path: "str | os.PathLike") -> Transitions:
     path = str(path)
     try:
         with np.load(path, allow_pickle=False) as z:
             keys = set(z.files)
             arrays = {}
+            metadata = _read_metadata(z["metadata"]) if "metadata" in keys else {}
             for key in REQUIRED + OPTIONAL:
                 if key in keys:
                     arrays[key] = z[key]
@@ -32,12 +48,16 @@ def read_npz(path: "str | os.PathLike") -> Transitions:
         raise DatasetError(f"cannot read without pickle: {e}", path) from None
     if arrays.get("timeouts") is None:
         arrays["timeouts"] = missing_timeouts(arrays)
-    return Transitions(**arrays, origin=path)
+    return Transitions(**arrays, origin=path, metadata=metadata)
 
 
-def write_npz(data: Transitions, path: "str | os.PathLike") -> Path:
+def write_npz(data: Transitions, path: "str | os.PathLike", metadata: dict | None = None) -> Path:
+    """Write the D4RL keys (and the metadata as a JSON string) atomically."""
     path = Path(path)
+    meta = {**data.metadata, **(metadata or {})}
+    meta.pop("format", None)
+    extra = {"metadata": np.array(json.dumps(meta, sort_keys=True, default=str))} if meta else {}
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
-            np.savez(f, **data.arrays())
+            np.savez(f, **data.arrays(), **extra)
     return path
