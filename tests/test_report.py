@@ -60,8 +60,7 @@ def store(tmp_path_factory):
     est.write_text(json.dumps({"kind": "estimator-oracle", "rows": [
         {"estimator": "knn", "spearman": 0.612, "auroc": 0.811, "domain": "hopper-gravity", "used_by": ["dmc"]},
         {"estimator": "classifier", "spearman": 0.123, "auroc": 0.55, "domain": "hopper-gravity"}]}))
-    with pytest.warns(UserWarning, match="torn final line"):
-        written = write_report([old, sweep, demo, est], root / "report")
+    written = write_report([old, sweep, demo, est], root / "report")
     return {"root": root, "sweep": sweep, "old": old, "demo": demo, "est": est, "written": written}
 
 
@@ -94,8 +93,7 @@ def test_csv_means_stds_and_seeds(store):
 
 
 def test_later_files_override_earlier_ones(store):
-    with pytest.warns(UserWarning, match="torn"):
-        runs, _, _ = load_records([store["sweep"], store["old"]])  # now old.jsonl comes last
+    runs, _, _, _ = load_records([store["sweep"], store["old"]])  # now old.jsonl comes last
     hop = [r for r in runs if (r["task"], r["algo"], r["seed"]) == (HOP, "dmc", 0)]
     assert len(hop) == 1 and hop[0]["normalized_score"]["last"] == 999.0
     assert [r for r in summarize(runs) if (r["task"], r["algo"]) == (HOP, "dmc")][0]["last_mean"] == \
@@ -103,8 +101,11 @@ def test_later_files_override_earlier_ones(store):
 
 
 def test_failed_runs_and_torn_line(store):
-    with pytest.warns(UserWarning, match=r"results.jsonl, line \d+: skipped a torn final line"):
-        runs, estimators, failed = load_records([store["sweep"]])
+    runs, estimators, failed, skipped = load_records([store["sweep"]])
+    results = store["sweep"] / "results.jsonl"
+    n_lines = len(results.read_text().split("\n"))
+    assert skipped == [{"from": f"{results}:{n_lines}", "reason": "torn final line (a run killed mid-write?)"}]
+    assert store["written"]["skipped"] == skipped
     assert len(runs) == 3 * len(LAST) and estimators == []
     # seed 2's failure is cleared by its result.json; seed 7's stays and is not a run
     assert [(f["task"], f["algo"], f["seed"]) for f in failed] == [(HOP, "iql", 7)]
@@ -173,7 +174,7 @@ def test_estimator_rows_in_markdown(store):
     rows = md_table(md, "## Gap estimators vs the simulator oracle")
     assert rows[0][:4] == ["Domain", "Estimator", "Spearman", "AUROC"]
     assert ["hopper-gravity", "knn", "0.612", "0.811", "dmc", "", ""] in rows
-    _, est, _ = load_records(store["est"])
+    _, est, _, _ = load_records(store["est"])
     assert [r["estimator"] for r in est] == ["knn", "classifier"]
     bare = store["root"] / "bare.json"  # the other accepted form: a top-level list of rows
     bare.write_text(json.dumps([{"estimator": "knn", "spearman": 0.1, "auroc": 0.6, "domain": "ant-gravity"}]))
@@ -184,11 +185,12 @@ def test_bad_input_errors(tmp_path):
     bad = tmp_path / "runs" / "x" / "result.json"
     bad.parent.mkdir(parents=True)
     bad.write_text("{not json")
-    with pytest.raises(DmcError, match=r"result\.json: not valid JSON"):
-        load_records([tmp_path / "runs"])
+    with pytest.raises(DmcError, match=r"no run records .*skipped:\n  .*result\.json: invalid JSON at line 1"):
+        load_records([tmp_path / "runs"])  # nothing left to report: the error says why
     mid = jsonl(tmp_path / "mid.jsonl", [rec(HOP, "iql", 0, 1.0)], torn="oops\n" + json.dumps(rec(HOP, "iql", 1, 1.0)))
-    with pytest.raises(DmcError, match=r"mid\.jsonl, line 2: not valid JSON"):
-        load_records(mid)
+    runs, _, _, skipped = load_records(mid)  # a corrupt line costs that line only
+    assert sorted(r["seed"] for r in runs) == [0, 1]
+    assert [(s["from"], s["reason"].split(" (")[0]) for s in skipped] == [(f"{mid}:2", "invalid JSON")]
     with pytest.raises(DmcError, match="nowhere.json: no such file"):
         load_records([tmp_path / "nowhere.json"])
     (tmp_path / "empty").mkdir()
@@ -198,6 +200,9 @@ def test_bad_input_errors(tmp_path):
     other.write_text('{"lr": 0.1}')
     with pytest.raises(DmcError, match="config.json: neither a run record"):
         load_records(other)
+    assert load_records([other, mid])[3][0] == {"from": str(other), "reason": "neither a run record (keys task, algo, "
+                                                 "seed, normalized_score.last/best) nor estimator rows (keys "
+                                                 "estimator, spearman, auroc, domain)"}
 
 
 def test_curve_mean_groups_by_step():

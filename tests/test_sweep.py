@@ -10,8 +10,7 @@ import pytest
 from dmc.cli import main
 from dmc.errors import DmcError
 from dmc.experiments.sweep import load_config, make_spec, run_sweep
-
-FAKE = "sweep_runners:fake_run"
+from sweep_runners import fake_run as FAKE  # a Python argument (run_sweep(..., runner=)), never a YAML key
 TESTS = str(Path(__file__).parent)
 
 
@@ -21,8 +20,8 @@ def lines(out: Path) -> list[dict]:
 
 def test_local_sweep_runs_the_grid_retries_once_and_survives_failures(tmp_path):
     spec = make_spec(tasks="t-a", algos=["ok", "flaky", "boom", "crash"], seeds="0,1", out=str(tmp_path),
-                     profile="demo", workers=2, runner=FAKE)
-    summary = run_sweep(spec, quiet=True)
+                     profile="demo", workers=2)
+    summary = run_sweep(spec, quiet=True, runner=FAKE)
     assert summary["total"] == 8 and summary["skipped"] == 0
     assert summary["finished"] == 4  # ok and flaky (after its retry), 2 seeds each
     failed = {f["name"]: f for f in summary["failed"]}
@@ -40,17 +39,17 @@ def test_local_sweep_runs_the_grid_retries_once_and_survives_failures(tmp_path):
     assert (tmp_path / "runs" / "t-a-boom-demo-s0" / "error.txt").read_text().count("boom") >= 1
 
     # rerun: the finished runs are skipped, only the failed ones are tried again
-    again = run_sweep(spec, quiet=True)
+    again = run_sweep(spec, quiet=True, runner=FAKE)
     assert again["skipped"] == 4 and again["finished"] == 0 and len(again["failed"]) == 4
     assert (tmp_path / "runs" / "t-a-ok-demo-s0" / "attempts").read_text() == "1"
 
 
 def test_a_finished_run_missing_from_the_jsonl_is_logged_on_resume(tmp_path):
-    spec = make_spec(tasks=["t"], algos=["ok"], seeds=[0, 1], out=str(tmp_path), profile="demo", runner=FAKE)
-    run_sweep(spec, quiet=True)
+    spec = make_spec(tasks=["t"], algos=["ok"], seeds=[0, 1], out=str(tmp_path), profile="demo")
+    run_sweep(spec, quiet=True, runner=FAKE)
     first = (tmp_path / "results.jsonl").read_text().splitlines()
     (tmp_path / "results.jsonl").write_text(first[0] + "\n" + first[1][:20])  # killed mid-line
-    summary = run_sweep(spec, quiet=True)
+    summary = run_sweep(spec, quiet=True, runner=FAKE)
     assert summary["skipped"] == 2
     names = [r["run"] for r in map(json.loads, (tmp_path / "results.jsonl").read_text().splitlines()[2:])]
     missing = json.loads(first[1])["run"]
@@ -79,15 +78,15 @@ def test_yaml_config_and_flags(tmp_path):
 def test_given_datasets_reach_their_tasks_runs(tmp_path):
     (tmp_path / "t.hdf5").write_bytes(b"")
     cfg = tmp_path / "s.yaml"
-    cfg.write_text(f"tasks: [a, b]\nalgos: [ok]\nprofile: demo\nrunner: {FAKE}\ndata: {{a: {{target: t.hdf5}}}}\n")
+    cfg.write_text("tasks: [a, b]\nalgos: [ok]\nprofile: demo\ndata: {a: {target: t.hdf5}}\n")
     spec = load_config(cfg, out=str(tmp_path / "o"))
     assert spec.data == (("a", "target", str(tmp_path / "t.hdf5")),)  # relative to the config's folder
-    run_sweep(spec, quiet=True)
+    run_sweep(spec, quiet=True, runner=FAKE)
     given = {r["run"]: r["given"] for r in lines(tmp_path / "o")}
     assert given == {"a-ok-demo-s0": [None, str(tmp_path / "t.hdf5")], "b-ok-demo-s0": [None, None]}
-    missing = make_spec(tasks="a", algos="ok", runner=FAKE, out=str(tmp_path / "m"), data={"a": {"target": "no.h5"}})
+    missing = make_spec(tasks="a", algos="ok", out=str(tmp_path / "m"), data={"a": {"target": "no.h5"}})
     with pytest.raises(DmcError, match="a target file no.h5 does not exist"):
-        run_sweep(missing, quiet=True)
+        run_sweep(missing, quiet=True, runner=FAKE)
     with pytest.raises(DmcError, match="data.a must map"):
         make_spec(tasks="a", algos="ok", data={"a": {"targets": "x"}})
 
@@ -96,9 +95,9 @@ def test_ray_backend_runs_and_retries(tmp_path, monkeypatch):
     ray = pytest.importorskip("ray")
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([TESTS, os.environ.get("PYTHONPATH", "")]))
     spec = make_spec(tasks="t", algos="ok,flaky,boom", seeds="0", out=str(tmp_path), backend="ray", workers=2,
-                     profile="demo", runner=FAKE)
+                     profile="demo")
     try:
-        summary = run_sweep(spec, quiet=True)
+        summary = run_sweep(spec, quiet=True, runner=FAKE)
     finally:
         ray.shutdown()
     assert summary["finished"] == 2 and [f["name"] for f in summary["failed"]] == ["t-boom-demo-s0"]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 from dmc.commands import print_json
 
 
@@ -22,6 +24,8 @@ def report_cmd(args) -> int:
     from dmc.experiments.report import write_report
 
     written = write_report(args.paths, args.out, quiet=args.quiet or args.json, intro=args.intro, markdown=args.markdown)
+    for s in written["skipped"]:  # never dropped silently, and on stderr even with --json or --quiet
+        print(f"skipped {s['from']}: {s['reason']}", file=sys.stderr)
     if args.json:
         print_json(written)
         return 0

@@ -15,9 +15,9 @@ import csv
 import html
 import io
 import json
+import math
 import os
 import re
-import warnings
 from functools import lru_cache
 from itertools import groupby
 from pathlib import Path
@@ -43,6 +43,9 @@ ABBREVIATIONS = "Half=Halfcheetah, Hopp=Hopper, m=medium, me=medium-expert, mr=m
 # ---- reading ---------------------------------------------------------------------------------------
 
 
+RECORD_FILES = ("result.json", "results.jsonl")  # where every value is meant to be a run record
+
+
 def _key(rec: dict) -> tuple:
     return (rec.get("task"), rec.get("algo"), rec.get("profile", "unknown"), rec.get("seed"))
 
@@ -51,9 +54,55 @@ def _is_failed(obj) -> bool:
     return isinstance(obj, dict) and obj.get("status") == "failed"
 
 
-def _is_run(obj) -> bool:
-    ns = obj.get("normalized_score") if isinstance(obj, dict) else None
-    return isinstance(ns, dict) and {"last", "best"} <= ns.keys() and {"task", "algo", "seed"} <= obj.keys()
+def _number_problem(value, what: str) -> str | None:
+    if value is None:
+        return f"{what} is null"
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return f"{what} is not a number ({value!r:.40})"
+    if not math.isfinite(value):
+        return f"{what} is not finite ({value})"
+    return None
+
+
+def _run_problem(obj: dict) -> str | None:
+    """Why a would-be run record cannot be counted (None: it can)."""
+    missing = [k for k in ("task", "algo", "seed") if k not in obj]
+    if missing:
+        return ", ".join(missing) + " missing"
+    for k in ("task", "algo"):
+        if not isinstance(obj[k], str) or not obj[k]:
+            return f"{k} is not a name ({obj[k]!r:.40})"
+    if isinstance(obj["seed"], bool) or not isinstance(obj["seed"], (int, str)):
+        return f"seed is not an integer ({obj['seed']!r:.40})"
+    if "profile" in obj and not isinstance(obj["profile"], str):
+        return f"profile is not a name ({obj['profile']!r:.40})"
+    ns = obj.get("normalized_score")
+    if ns is None:
+        return "normalized_score missing" if "normalized_score" not in obj else "normalized_score is null"
+    if not isinstance(ns, dict):
+        return f"normalized_score is not an object ({ns!r:.40})"
+    for v in VARIANTS:
+        if v not in ns:
+            return f"normalized_score.{v} missing"
+        if (p := _number_problem(ns[v], f"normalized_score.{v}")) is not None:
+            return p
+    return None
+
+
+def _curve_problem(curve) -> str | None:
+    if curve is None:
+        return None
+    if not isinstance(curve, list):
+        return "curve is not a list"
+    for i, row in enumerate(curve):
+        if not isinstance(row, dict):
+            return f"curve[{i}] is not an object"
+        for k in ("step", "normalized"):
+            if k not in row:
+                return f"curve[{i}].{k} missing"
+            if (p := _number_problem(row[k], f"curve[{i}].{k}")) is not None:
+                return p
+    return None
 
 
 def _estimator_rows(obj) -> list[dict] | None:
@@ -82,17 +131,20 @@ def _files(path: Path) -> list[Path]:
     return sorted(found)
 
 
-def _read(path: Path) -> list[tuple[object, str]]:
-    """The JSON values in a file, each with where it came from ("file" or "file:line")."""
+def _read(path: Path, skip) -> list[tuple[object, str]]:
+    """The JSON values in a file, each with where it came from ("file" or "file:line"); what cannot be
+    read goes to ``skip(where, reason)``."""
     try:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as e:
-        raise DmcError(f"{path}: cannot read ({e})") from None
+        skip(str(path), f"cannot read ({e})")
+        return []
     if path.suffix != ".jsonl":
         try:
             return [(json.loads(text), str(path))]
         except json.JSONDecodeError as e:
-            raise DmcError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from None
+            skip(str(path), f"invalid JSON at line {e.lineno} ({e.msg})")
+            return []
     values, lines = [], text.split("\n")
     for i, line in enumerate(lines, 1):
         if not line.strip():
@@ -101,42 +153,81 @@ def _read(path: Path) -> list[tuple[object, str]]:
             values.append((json.loads(line), f"{path}:{i}"))
         except json.JSONDecodeError as e:
             if i == len(lines):  # no newline after it: a writer killed mid-line, not a corrupt file
-                warnings.warn(f"{path}, line {i}: skipped a torn final line (a run killed mid-write?)", stacklevel=3)
+                skip(f"{path}:{i}", "torn final line (a run killed mid-write?)")
             else:
-                raise DmcError(f"{path}, line {i}: not valid JSON ({e.msg})") from None
+                skip(f"{path}:{i}", f"invalid JSON ({e.msg})")
     return values
 
 
-def load_records(paths) -> tuple[list[dict], list[dict], list[dict]]:
-    """Run records, estimator rows and failed-run lines from files and folders: ``(runs, estimators, failed)``.
+def load_records(paths) -> tuple[list[dict], list[dict], list[dict], list[dict]]:
+    """Run records, estimator rows, failed-run lines and skipped records from files and folders:
+    ``(runs, estimators, failed, skipped)``.
 
     ``paths`` mixes folders (searched recursively for ``*.json`` and ``*.jsonl``), ``.jsonl`` and
     ``.json`` files. Runs are deduplicated by (task, algo, profile, seed): a later file (argument
     order, then path order inside a folder, then line order) overrides an earlier one. A failed
     line is kept only while no successful record of the same run exists, so a rerun that worked
     clears it. Estimator rows are deduplicated by (domain, estimator). Every returned dict carries
-    ``"_from"``, the file (and line) it was read from. JSON that is neither (curve rows in
-    ``metrics.jsonl``, configs) is ignored in folders and JSONL files, and an error in a named .json.
+    ``"_from"``, the file (and line) it was read from.
+
+    A record that cannot be counted is never dropped silently, and never fails the others: it goes to
+    ``skipped`` as ``{"from": "file[:line]", "reason": "normalized_score.best missing"}`` (invalid JSON,
+    not a JSON object, a run record with a key missing or a score null or not a number, a torn last
+    line). A record is only skipped, never overridden by what replaced it: an earlier good record of the
+    same run still counts. A run whose ``curve`` is malformed keeps its scores, loses its curve, and is
+    listed too. JSON in a folder that is no run record (curve rows in ``metrics.jsonl``, configs,
+    manifests) is ignored, except in ``result.json`` / ``results.jsonl``, where everything is meant to be
+    a run record; a file named on its own must be a run record or estimator rows.
     """
     paths = [paths] if isinstance(paths, (str, os.PathLike)) else list(paths)
-    runs, failed, estimators = {}, {}, {}
+    runs, failed, estimators, skipped = {}, {}, {}, []
+
+    def skip(where: str, reason: str) -> None:
+        skipped.append({"from": where, "reason": reason})
+
     for arg in map(Path, paths):
         for f in _files(arg):
-            for obj, where in _read(f):
+            named = f == arg and f.suffix != ".jsonl"
+            for obj, where in _read(f, skip):
                 if _is_failed(obj):
-                    failed[_key(obj)] = {**obj, "_from": where}
-                elif _is_run(obj):
-                    runs[_key(obj)] = {**obj, "_from": where}
-                elif (rows := _estimator_rows(obj)) is not None:
-                    for r in rows:
-                        estimators[(r["domain"], r["estimator"])] = {**r, "_from": where}
-                elif f == arg and f.suffix != ".jsonl":
-                    raise DmcError(f"{f}: neither a run record (keys task, algo, seed, normalized_score.last/best) "
-                                   "nor estimator rows (keys estimator, spearman, auroc, domain)")
+                    try:
+                        failed[_key(obj)] = {**obj, "_from": where}
+                    except TypeError:  # an unhashable task/algo/seed
+                        skip(where, "a failed-run line whose task, algo or seed is not a name")
+                    continue
+                if (rows := _estimator_rows(obj)) is not None:
+                    for i, r in enumerate(rows):
+                        problem = _number_problem(r["spearman"], f"rows[{i}].spearman") or \
+                            _number_problem(r["auroc"], f"rows[{i}].auroc")
+                        if not (isinstance(r["domain"], str) and isinstance(r["estimator"], str)):
+                            problem = f"rows[{i}]: domain or estimator is not a name"
+                        if problem:
+                            skip(where, problem)
+                        else:
+                            estimators[(r["domain"], r["estimator"])] = {**r, "_from": where}
+                    continue
+                if not isinstance(obj, dict):
+                    skip(where, f"not a JSON object (a {type(obj).__name__})")
+                    continue
+                if "normalized_score" not in obj and f.name not in RECORD_FILES:
+                    if named:
+                        skip(where, "neither a run record (keys task, algo, seed, normalized_score.last/best) "
+                                    "nor estimator rows (keys estimator, spearman, auroc, domain)")
+                    continue  # a config, a manifest, a curve row: not a record
+                if (problem := _run_problem(obj)) is not None:
+                    skip(where, problem)
+                    continue
+                if (problem := _curve_problem(obj.get("curve"))) is not None:
+                    skip(where, f"{problem}: left out of the learning curves (its scores are counted)")
+                    obj = {k: v for k, v in obj.items() if k != "curve"}
+                runs[_key(obj)] = {**obj, "_from": where}
     if not (runs or failed or estimators):
+        why = "".join(f"\n  {s['from']}: {s['reason']}" for s in skipped)
         raise DmcError("no run records or estimator rows in " + ", ".join(map(str, paths))
-                       + " (folders are searched recursively for result.json, *.jsonl and *.json)")
-    return list(runs.values()), list(estimators.values()), [r for k, r in failed.items() if k not in runs]
+                       + " (folders are searched recursively for result.json, *.jsonl and *.json)"
+                       + (f"; skipped:{why}" if why else ""))
+    return (list(runs.values()), list(estimators.values()), [r for k, r in failed.items() if k not in runs],
+            skipped)
 
 
 # ---- summarising -----------------------------------------------------------------------------------
@@ -359,13 +450,15 @@ def _budget_lines(b: dict) -> list[str]:
     return lines + [""]
 
 
-def _markdown(tables, estimators, failed, runs, paths, figures, comparison=(), intro: str = "") -> str:
+def _markdown(tables, estimators, failed, runs, paths, figures, comparison=(), intro: str = "", skipped=()) -> str:
     profiles = sorted({r.get("profile", "unknown") for r in runs})
     lines = ["# dmc report", "",
              f"{_n(len(runs), 'run')} ({_n(len({r['task'] for r in runs}), 'task')}, "
              f"{_n(len({r['algo'] for r in runs}), 'algorithm')}, "
              f"profiles: {', '.join(profiles) or 'none'}) read from {', '.join(map(str, paths))}. "
              f"{_n(len(failed), 'failed run')} skipped" + (" (listed under 'Failed runs')." if failed else "."),
+             *([f"{_n(len(skipped), 'skipped record')} (listed under 'Skipped records')."]
+               if skipped else []),
              f"Rows: {ABBREVIATIONS}.", ""]
     if intro:
         lines += [intro.strip(), ""]
@@ -392,6 +485,10 @@ def _markdown(tables, estimators, failed, runs, paths, figures, comparison=(), i
         lines += [f"## Failed runs ({len(failed)})", ""]
         lines += _md_rows(["Task", "Algo", "Profile", "Seed", "Error", "From"],
                           [[_md_esc(c) for c in _failed_cells(r)] for r in failed]) + [""]
+    if skipped:
+        lines += [f"## Skipped records ({len(skipped)})", "",
+                  "Read but not counted: each file (and line) and why.", ""]
+        lines += _md_rows(["From", "Reason"], [[_md_esc(s["from"]), _md_esc(s["reason"])] for s in skipped]) + [""]
     if figures:
         lines += ["## Figures", "", *(f"- [{cap}]({p})" for _, cap, p in figures), ""]
     return "\n".join(lines)
@@ -450,11 +547,13 @@ _CSS = ("body{font-family:system-ui,sans-serif;max-width:1200px;margin:2em auto;
         "figcaption{font-size:12px;color:#555}")
 
 
-def _html(tables, estimators, failed, runs, figures, out: Path, comparison=()) -> str:
+def _html(tables, estimators, failed, runs, figures, out: Path, comparison=(), skipped=()) -> str:
     esc = html.escape
     parts = [f"<!doctype html><html lang='en'><head><meta charset='utf-8'><title>dmc report</title>"
              f"<style>{_CSS}</style></head><body><h1>dmc report</h1>",
-             f"<p>{_n(len(runs), 'run')}, {_n(len(failed), 'failed run')} skipped. Rows: {esc(ABBREVIATIONS)}.</p>"]
+             f"<p>{_n(len(runs), 'run')}, {_n(len(failed), 'failed run')} skipped"
+             + (f", {_n(len(skipped), 'skipped record')}" if skipped else "")
+             + f". Rows: {esc(ABBREVIATIONS)}.</p>"]
     by_section: dict[str, list] = {}
     for section, cap, p in figures:
         by_section.setdefault(section, []).append((cap, p))
@@ -478,6 +577,9 @@ def _html(tables, estimators, failed, runs, figures, out: Path, comparison=()) -
         parts += [f"<h2>Failed runs ({len(failed)})</h2>",
                   _html_table(["Task", "Algo", "Profile", "Seed", "Error", "From"],
                               [[esc(c) for c in _failed_cells(r)] for r in failed])]
+    if skipped:
+        parts += [f"<h2>Skipped records ({len(skipped)})</h2>",
+                  _html_table(["From", "Reason"], [[esc(s["from"]), esc(s["reason"])] for s in skipped])]
     return "\n".join(parts + ["</body></html>", ""])
 
 
@@ -529,12 +631,14 @@ def write_report(paths, out: "str | os.PathLike" = "report", quiet: bool = True,
     ``intro``: a Markdown file placed after results.md's header (the commands, the reading of the results).
     ``markdown``: also write results.md there (e.g. RESULTS.md), its figure links relative to that file.
 
-    Returns the paths written: {"csv", "md", "tex", "html": str, "figures": [str, ...]}.
+    Returns the paths written: {"csv", "md", "tex", "html": str, "figures": [str, ...]}, and "skipped":
+    [{"from", "reason"}, ...], the records read but not counted (see ``load_records``) and the figures
+    that could not be drawn from a record; results.md and index.html list them too.
     """
     from tqdm import tqdm
 
     paths = [paths] if isinstance(paths, (str, os.PathLike)) else list(paths)
-    runs, estimators, failed = load_records(paths)
+    runs, estimators, failed, skipped = load_records(paths)
     intro_text = ""
     if intro is not None:
         if not Path(intro).is_file():
@@ -548,8 +652,9 @@ def write_report(paths, out: "str | os.PathLike" = "report", quiet: bool = True,
                                                        desc="figures", disable=quiet):
         try:
             figures.append((section, cap, str(draw(*args, path, cap))))
-        except (KeyError, ValueError, TypeError) as e:
-            raise DmcError(f"{where[0] if where else path.name}: cannot draw {cap!r} ({type(e).__name__}: {e})") from e
+        except (KeyError, ValueError, TypeError, IndexError) as e:  # one bad record does not fail the report
+            skipped.append({"from": where[0] if where else path.name,
+                            "reason": f"cannot draw {cap!r} ({type(e).__name__}: {e}); figure left out"})
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=CSV_FIELDS, lineterminator="\n")
     writer.writeheader()
@@ -559,13 +664,15 @@ def write_report(paths, out: "str | os.PathLike" = "report", quiet: bool = True,
     rel = [(s, c, Path(p).relative_to(out).as_posix()) for s, c, p in figures]
     write_text_atomic(written["csv"], buf.getvalue())
     comparison = paper_comparison(summary)
-    write_text_atomic(written["md"], _markdown(tables, estimators, failed, runs, paths, rel, comparison, intro_text))
+    write_text_atomic(written["md"], _markdown(tables, estimators, failed, runs, paths, rel, comparison, intro_text,
+                                               skipped))
     if markdown is not None:
         markdown = Path(markdown)
         rel_md = [(s_, c, Path(os.path.relpath(p, markdown.resolve().parent)).as_posix())
                   for s_, c, p in ((s_, c, Path(p).resolve()) for s_, c, p in figures)]
-        write_text_atomic(markdown, _markdown(tables, estimators, failed, runs, paths, rel_md, comparison, intro_text))
+        write_text_atomic(markdown, _markdown(tables, estimators, failed, runs, paths, rel_md, comparison, intro_text,
+                                              skipped))
         written["markdown"] = markdown
     write_text_atomic(written["tex"], _latex(tables))
-    write_text_atomic(written["html"], _html(tables, estimators, failed, runs, figures, out, comparison))
-    return {**{k: str(v) for k, v in written.items()}, "figures": [p for _, _, p in figures]}
+    write_text_atomic(written["html"], _html(tables, estimators, failed, runs, figures, out, comparison, skipped))
+    return {**{k: str(v) for k, v in written.items()}, "figures": [p for _, _, p in figures], "skipped": skipped}

@@ -16,17 +16,20 @@ import dataclasses
 import json
 import multiprocessing as mp
 import os
+import pickle
 import sys
 import time
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 from dmc.errors import DmcError
+from dmc.names import check_name
 from dmc.paths import write_text_atomic
 
 BACKENDS = ("local", "ray")
-DEFAULT_RUNNER = "dmc.experiments.pipeline:run"
+FOLDER_KEYS = ("out", "publish")  # a sweep file's folders: relative, inside the current folder
 
 
 @dataclass(frozen=True)
@@ -43,7 +46,6 @@ class SweepSpec:
     threads: int = 1  # CPU threads per run
     retries: int = 1
     wandb: bool = False
-    runner: str = DEFAULT_RUNNER  # "module:function" with pipeline.run's signature, run for every job
     publish: str | None = None  # also write each finished record to <publish>/<profile>/<name>.json
     data: tuple = ()  # ((task, "source" | "target", file), ...): given datasets instead of made ones
 
@@ -57,10 +59,10 @@ class Job:
     overrides: tuple[str, ...]
     runs_dir: str
     wandb: bool = False
-    runner: str = DEFAULT_RUNNER
     publish: str | None = None
     source: str | None = None  # dataset files for this job's task (None: made by the pipeline)
     target: str | None = None
+    runner: Callable | None = None  # a module-level function with pipeline.run's signature (None: pipeline.run)
 
     @property
     def name(self) -> str:  # the pipeline's default name, with the profile renamed by its overrides
@@ -106,7 +108,10 @@ def load_config(path: "str | os.PathLike", **flags) -> SweepSpec:
     """A sweep from a YAML file (keys: tasks, algos, seeds, profile, set, out, backend, address,
     workers, threads, retries, wandb, publish, data); ``flags`` that are not None override the file.
     ``data: {task: {source: FILE, target: FILE}}`` gives a task's datasets (e.g. the published target
-    files) instead of making them; relative paths are taken from the config file's folder."""
+    files) instead of making them; relative paths are taken from the config file's folder.
+    ``out`` and ``publish`` in the file must be relative folders without ``..`` or hidden parts (a
+    sweep file cannot write elsewhere; ``flags`` can). There is no ``runner`` key: the code a sweep
+    runs is chosen in Python (``run_sweep(spec, runner=...)``), never by a file."""
     import yaml
 
     path = Path(path)
@@ -119,6 +124,9 @@ def load_config(path: "str | os.PathLike", **flags) -> SweepSpec:
     if not isinstance(raw, dict):
         raise DmcError(f"sweep config {path}: expected a mapping of keys, got {type(raw).__name__}")
     raw = {k.replace("-", "_"): v for k, v in raw.items()}
+    for key in FOLDER_KEYS:
+        if raw.get(key) is not None and flags.get(key) is None:
+            _check_folder(raw[key], key, str(path))
     if isinstance(raw.get("data"), dict):
         raw["data"] = {t: {r: os.path.normpath(path.parent / f) if isinstance(f, str) and not Path(f).is_absolute() else f
                            for r, f in roles.items()} if isinstance(roles, dict) else roles
@@ -129,8 +137,24 @@ def load_config(path: "str | os.PathLike", **flags) -> SweepSpec:
     return make_spec(str(path), **{**raw, **{k: v for k, v in flags.items() if v is not None}})
 
 
+def _check_folder(value, key: str, source: str) -> None:
+    """A folder from a sweep file: relative, each part a plain name (no ``..``, nothing hidden)."""
+    if not isinstance(value, str):
+        raise DmcError(f"{source}: {key} must be a folder (a string), got {type(value).__name__} {value!r}")
+    if Path(value).is_absolute() or value.startswith("\\") or value[1:3] in (":/", ":\\"):
+        raise DmcError(f"{source}: {key} {value!r} is an absolute path; a sweep file's {key} must be a folder "
+                       f"relative to the current one (give --{key} on the command line to write elsewhere)")
+    for part in value.split("/"):
+        if part not in ("", "."):
+            check_name(part, f"{source}: {key} {value!r}: part")
+
+
 def make_spec(source: str = "sweep", **kw) -> SweepSpec:
-    """Validate and normalise sweep settings (from a file or flags); ``source`` names them in errors."""
+    """Validate and normalise sweep settings (from a file or flags); ``source`` names them in errors.
+    Task, algorithm and profile names become folder names, so each must pass ``dmc.names.check_name``."""
+    if "runner" in kw:
+        raise DmcError(f"{source}: key 'runner' is not accepted: a sweep's settings cannot choose the code it runs "
+                       "(it would import and call any module); from Python, pass run_sweep(spec, runner=function)")
     fields = {f.name for f in dataclasses.fields(SweepSpec)}
     bad = sorted(set(kw) - fields)
     if bad:
@@ -140,6 +164,11 @@ def make_spec(source: str = "sweep", **kw) -> SweepSpec:
             raise DmcError(f"{source}: {key!r} is required")
     kw["tasks"] = _as_tuple(kw["tasks"], "tasks", source)
     kw["algos"] = _as_tuple(kw["algos"], "algos", source)
+    for key in ("tasks", "algos"):
+        for name in kw[key]:
+            check_name(name, f"{source}: {key}")
+    if kw.get("profile") is not None:
+        check_name(kw["profile"], f"{source}: profile")
     if "seeds" in kw:
         kw["seeds"] = _as_tuple(kw["seeds"], "seeds", source, int)
     if "overrides" in kw:
@@ -157,19 +186,22 @@ def make_spec(source: str = "sweep", **kw) -> SweepSpec:
     return spec
 
 
-def plan(spec: SweepSpec) -> list[Job]:
-    """The grid as jobs, validated up front so that a typo fails before hours of compute."""
+def plan(spec: SweepSpec, runner: Callable | None = None) -> list[Job]:
+    """The grid as jobs, validated up front so that a typo fails before hours of compute.
+    ``runner``: a module-level function with ``pipeline.run``'s signature, run for every job instead of
+    it (the tests use this to inject failures); it is sent to the workers by reference, so it must be
+    importable there."""
     from dmc.experiments.algos import get_algo
     from dmc.experiments.profiles import get_run_profile, parse_run_overrides
     from dmc.experiments.tasks import parse_task
 
-    if spec.runner == DEFAULT_RUNNER:  # a custom runner may have its own tasks and algos
+    if runner is None:  # a custom runner may have its own tasks and algos
         for t in spec.tasks:
             parse_task(t)
         for a in spec.algos:
             get_algo(a)
     else:
-        _resolve(spec.runner)
+        _check_runner(runner)
     get_run_profile(spec.profile, **parse_run_overrides(list(spec.overrides), spec.profile))
     runs_dir = str(Path(spec.out) / "runs")
     files: dict[tuple[str, str], str] = {}
@@ -179,9 +211,16 @@ def plan(spec: SweepSpec) -> list[Job]:
         if not Path(path).exists():
             raise DmcError(f"sweep data: {task} {role} file {path} does not exist")
         files[task, role] = str(path)
-    return [Job(t, a, s, spec.profile, spec.overrides, runs_dir, spec.wandb, spec.runner, spec.publish,
-                files.get((t, "source")), files.get((t, "target")))
+    jobs = [Job(t, a, s, spec.profile, spec.overrides, runs_dir, spec.wandb, spec.publish,
+                files.get((t, "source")), files.get((t, "target")), runner)
             for t in spec.tasks for a in spec.algos for s in spec.seeds]
+    unique: dict[str, Job] = {}
+    for job in jobs:  # "tasks: a,a" or "seeds: 0,00" would run the same job twice in one folder
+        unique.setdefault(check_name(job.name, "sweep run name"), job)
+    if len(unique) < len(jobs):
+        print(f"[sweep] {len(jobs) - len(unique)} repeated job(s) of the grid dropped (same task, algo, seed "
+              "and profile)", file=sys.stderr, flush=True)
+    return list(unique.values())
 
 
 def execute(job: Job) -> dict:
@@ -191,21 +230,24 @@ def execute(job: Job) -> dict:
 
     profile = get_run_profile(job.profile, **parse_run_overrides(list(job.overrides), job.profile))
     given = {k: v for k, v in (("source", job.source), ("target", job.target)) if v is not None}
-    record = _resolve(job.runner)(job.task, job.algo, profile, job.seed, runs_dir=job.runs_dir, name=job.name,
+    runner = job.runner
+    if runner is None:
+        from dmc.experiments.pipeline import run as runner
+    record = runner(job.task, job.algo, profile, job.seed, runs_dir=job.runs_dir, name=job.name,
                                   quiet=True, wandb=job.wandb, publish=job.publish, **given)
     if not (job.folder / "result.json").exists():
         write_text_atomic(job.folder / "result.json", json.dumps(record, indent=2, default=float))
     return record
 
 
-def _resolve(runner: str):
-    import importlib
-
-    module, _, fn = runner.partition(":")
+def _check_runner(runner) -> None:
+    if not callable(runner):
+        raise DmcError(f"runner {runner!r}: expected a function with pipeline.run's signature")
     try:
-        return getattr(importlib.import_module(module), fn)
-    except (ImportError, AttributeError, ValueError) as e:
-        raise DmcError(f"runner {runner!r}: cannot import it as module:function ({e})") from None
+        pickle.dumps(runner)
+    except (pickle.PicklingError, AttributeError, TypeError) as e:
+        raise DmcError(f"runner {runner!r}: must be a module-level function, importable in the worker "
+                       f"processes ({e})") from None
 
 
 def _single_thread_env(threads: int) -> None:
@@ -328,15 +370,16 @@ def _ray(jobs: list[Job], spec: SweepSpec, on_done) -> None:
                 on_done(job, None, f"{type(cause).__name__}: {cause}".splitlines()[0], tries)
 
 
-def run_sweep(spec: SweepSpec, quiet: bool = False) -> dict:
+def run_sweep(spec: SweepSpec, quiet: bool = False, runner: Callable | None = None) -> dict:
     """Run every job of ``spec`` that has not finished; return a summary of the sweep.
+    ``runner``: run instead of ``pipeline.run`` for every job (see ``plan``); Python only.
 
     Summary: ``total``, ``skipped`` (finished before), ``finished``, ``failed`` (list of
     {name, error, attempts}), ``results`` (the JSONL path), ``seconds``.
     """
     from tqdm import tqdm
 
-    jobs = plan(spec)
+    jobs = plan(spec, runner)
     out = Path(spec.out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     write_text_atomic(out / "sweep.json", json.dumps(dataclasses.asdict(spec), indent=2))
