@@ -56,6 +56,10 @@ def test_a_finished_run_folder_refuses_another_target_and_keeps_its_result(rando
     folder = tmp_path / f"hopper-gravity-m-m-iql-{profile.name}-s0"
     before = (folder / "result.json").read_bytes()
     assert json.loads((folder / "run.json").read_text())["inputs"]["target"] == rec["inputs"]["target"]
+    import jax  # every record is stamped with what made it
+
+    assert rec["stamp"]["versions"]["jax"] == jax.__version__ and rec["stamp"]["cpu"]
+    assert set(rec["stamp"]) >= {"git_commit", "git_dirty", "devices", "threads", "affinity"}
     with pytest.raises(DmcError, match=r"holds another run .*inputs\.target"):
         _run(random_policy_files, profile, tmp_path, target=other_target)
     assert (folder / "result.json").read_bytes() == before

@@ -35,6 +35,7 @@ from dmc.experiments.runfolder import run_folder
 from dmc.experiments.tasks import Task, parse_task
 from dmc.names import check_name
 from dmc.paths import atomic_path, file_sha256, write_text_atomic
+from dmc.stamp import stamp
 from dmc.train import TrainConfig, train_offline, train_offline_seeds
 
 
@@ -303,7 +304,7 @@ def _record(t: Task, a: Algo, p: RunProfile, data: dict, prep: dict, res: dict, 
                   for r in res["curve"]],
         "score_histograms": score_histograms(prep["scores"], prep["synth_scores"], a.estimator),
         "stage_seconds": seconds, "inputs": prep["hashes"], "source_file": str(data["src_path"]),
-        "target_file": str(data["tar_path"]), "dmc_version": __version__, **(extra or {}),
+        "target_file": str(data["tar_path"]), "dmc_version": __version__, "stamp": stamp(), **(extra or {}),
     }
     write_text_atomic(out / "result.json", json.dumps(record, indent=2))
     if publish is not None:
