@@ -14,7 +14,8 @@ from dmc import __version__
 from dmc.errors import DmcError
 
 # Modules whose ``register`` adds subcommands, in the order ``dmc --help`` lists them.
-COMMAND_MODULES = ["dmc.commands.domains", "dmc.commands.data", "dmc.commands.run", "dmc.commands.sweep",
+COMMAND_MODULES = ["dmc.commands.domains", "dmc.commands.data", "dmc.commands.tasks", "dmc.commands.run",
+                   "dmc.commands.sweep",
                    "dmc.commands.demo",
                    "dmc.commands.gap",
                    "dmc.commands.diffuse", "dmc.commands.report"]

@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from dmc import __version__
-from dmc.benchmark.policies import load_policy, replay_sequence
+from dmc.benchmark.policies import WEIGHTS, load_policy, replay_sequence
 from dmc.benchmark.rollout import random_policy, rollout
 from dmc.data import concatenate, summarize, write_hdf5, write_npz
 from dmc.domains import get_domain
@@ -74,6 +74,26 @@ def resolve_amount(domain: str, quality: str, size: int | None, episodes: int | 
     if (size is not None and size <= 0) or (episodes is not None and episodes <= 0):
         raise DmcError("--size and --episodes must be positive")
     return size, episodes
+
+
+def policies_needed(domain: str, quality: str) -> list[str]:
+    """The bundled policies (``expert``, ``medium``, ``replay_NN``) that making ``quality`` in ``domain``
+    rolls out; empty for random; ``["replay_*"]`` for a medium-replay without a bundled sequence."""
+    d = get_domain(domain)
+    q = quality_name(quality)
+    if q == "random":
+        return []
+    if q == "medium-expert":
+        return ["medium", "expert"]
+    if q == "medium-replay":
+        return replay_sequence(d.name) or ["replay_*"]
+    return [q]
+
+
+def can_make(domain: str, quality: str) -> bool:
+    """Whether the bundled behaviour policies can make ``quality`` data in ``domain`` here."""
+    d = get_domain(domain)
+    return all((WEIGHTS / d.name / f"{w}.safetensors").is_file() for w in policies_needed(d.name, quality))
 
 
 def _policy_id(domain, which: str) -> str:

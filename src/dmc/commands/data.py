@@ -1,4 +1,4 @@
-"""``dmc data info|check|make``: inspect, validate and generate datasets."""
+"""``dmc data info|check|make|fetch``: inspect, validate, generate and fetch datasets."""
 
 from __future__ import annotations
 
@@ -32,6 +32,18 @@ def register(sub) -> None:
     make.add_argument("--out", help="output .hdf5/.h5 (HDF5) or .npz, by its extension (default: into the cache)")
     make.add_argument("--json", action="store_true")
     make.set_defaults(func=run_make)
+
+    fetch = dsub.add_parser("fetch", help="get the published target files (otdf: the paper's 24 target datasets), "
+                            "sha256-checked")
+    fetch.add_argument("collection", choices=["otdf"], help="otdf: the OTDF authors' 24 target files")
+    fetch.add_argument("--from", dest="source", metavar="DIR",
+                       help="copy from this folder (default: download from github.com/dmksjfl/OTDF, pinned commit)")
+    fetch.add_argument("--only", metavar="PATTERN", help="a glob on the file name, e.g. 'hopper_*'")
+    fetch.add_argument("--to", dest="dest", metavar="DIR",
+                       help="destination folder (default $DMC_TARGET_DIR, else $DMC_HOME/targets/otdf)")
+    fetch.add_argument("--quiet", action="store_true", help="no progress bar")
+    fetch.add_argument("--json", action="store_true", help="print the summary as JSON")
+    fetch.set_defaults(func=run_fetch)
 
 
 def run_info(args) -> int:
@@ -79,4 +91,24 @@ def run_make(args) -> int:
         r = summary["returns"]
         print(f"wrote {path}: {summary['n']} transitions, {summary['episodes']} episodes, "
               f"return mean {r['mean']:.1f} (min {r['min']:.1f}, max {r['max']:.1f})")
+    return 0
+
+
+def run_fetch(args) -> int:
+    from dmc.data.otdf import fetch, fetch_problems
+    from dmc.errors import DmcError
+
+    summary = fetch(args.source, only=args.only, dest=args.dest, progress=not (args.quiet or args.json))
+    if args.json:
+        print_json(summary)
+    else:
+        verb = "copied" if args.source else "downloaded"
+        print(f"{summary['dest']}: {verb} {len(summary['written'])}, already present {len(summary['skipped'])}, "
+              f"refused {len(summary['refused'])}, missing {len(summary['missing'])}, "
+              f"failed {len(summary['failed'])} (from {summary['source']})")
+        for name in summary["written"]:
+            print(f"  {verb:<10} {name}")
+    problems = fetch_problems(summary)
+    if problems:
+        raise DmcError(problems)
     return 0

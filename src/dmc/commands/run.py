@@ -17,7 +17,10 @@ def register(sub) -> None:
                    "(e.g. 0,1,2); each seed still gets its own run folder and record. For accelerators: on a CPU, "
                    "one process per core is as fast (BENCHMARKS.md)")
     p.add_argument("--source", help="source dataset file (default: made with the behaviour policies)")
-    p.add_argument("--target", help="target dataset file (default: made with the behaviour policies)")
+    p.add_argument("--target", help="target dataset file (default: the task's published OTDF file, see "
+                   "--target-dir; without it, made with the behaviour policies where they exist)")
+    p.add_argument("--target-dir", metavar="DIR", help="folder of the published OTDF target files (default "
+                   "$DMC_TARGET_DIR, else $DMC_HOME/targets/otdf; fill it with dmc data fetch otdf)")
     p.add_argument("--runs", default="runs", help="folder for run outputs (default runs/)")
     p.add_argument("--name", help="run folder name (default <task>-<algo>-<profile>-s<seed>)")
     p.add_argument("--set", action="append", metavar="FIELD=VALUE",
@@ -50,10 +53,12 @@ def run_cmd(args) -> int:
         if args.name:
             raise DmcError("--name names one run; with --seeds every seed gets its default run name")
         recs = run_seeds(args.task, args.algo, profile, parse_seeds(args.seeds), source=args.source,
-                         target=args.target, runs_dir=args.runs, quiet=quiet, wandb=args.wandb, publish=args.publish)
+                         target=args.target, runs_dir=args.runs, quiet=quiet, wandb=args.wandb, publish=args.publish,
+                         target_dir=args.target_dir)
     else:
         recs = [run(args.task, args.algo, profile, args.seed, source=args.source, target=args.target,
-                    runs_dir=args.runs, name=args.name, quiet=quiet, wandb=args.wandb, publish=args.publish)]
+                    runs_dir=args.runs, name=args.name, quiet=quiet, wandb=args.wandb, publish=args.publish,
+                    target_dir=args.target_dir)]
     keys = ("task", "algo", "seed", "profile", "normalized_score", "stage_seconds")
     if args.json:
         summaries = [{k: rec[k] for k in keys} for rec in recs]

@@ -188,20 +188,42 @@ def score_histograms(scores: np.ndarray, synthetic: np.ndarray | None, estimator
     return out
 
 
-def _load_datasets(t: Task, p: RunProfile, source, target, quiet: bool) -> dict:
+def _load_datasets(t: Task, p: RunProfile, source, target, quiet: bool, target_dir=None) -> dict:
     src, src_path = _load_role(t.source_domain, t.source_quality, p, source, "source")
-    tar, tar_path = _load_role(t.target_domain, t.target_quality, p, target, "target")
+    tar, tar_path = _load_role(t.target_domain, t.target_quality, p, target, "target", target_dir=target_dir)
     _say(quiet, f"[datasets] source {src_path} ({len(src)}), target {tar_path} ({len(tar)})")
     return {"src": src, "tar": tar, "src_path": src_path, "tar_path": tar_path,
             "hashes": {"source": file_sha256(src_path), "target": file_sha256(tar_path)}}
 
 
-def _load_role(domain: str, quality: str, p: RunProfile, given, role: str) -> tuple[Transitions, Path]:
+def _load_role(domain: str, quality: str, p: RunProfile, given, role: str,
+               target_dir=None) -> tuple[Transitions, Path]:
     """A given file, or the made dataset of the cache, checked against the task (``check_for_domain``:
     another robot's or the other role's data is refused, actions out of bounds and small files warn).
-    A made file that no longer loads is said in one line and made again; a given file's error is the user's."""
-    if given:
-        path = Path(given)
+    A made file that no longer loads is said in one line and made again; a given file's error is the user's.
+
+    The target without a given file is the task's published OTDF file (``dmc.data.otdf``: ``target_dir``,
+    else $DMC_TARGET_DIR, else $DMC_HOME/targets/otdf) when it is there; one whose sha256 differs is an
+    error. Without it the target is made with the bundled behaviour policies, with a note on stderr; where
+    those policies do not exist the missing published file is the error. (Random and medium-replay
+    targets, which OTDF did not publish, are made as before.)"""
+    from dmc.data import otdf
+    from dmc.domains import get_domain
+
+    d = get_domain(domain)
+    published, key = None, (d.robot.name, d.shift, quality)
+    if not given and role == "target" and key in otdf.PUBLISHED:  # OTDF published m, me, e only
+        from dmc.benchmark.make import can_make
+
+        published = otdf.find_published(key, target_dir)  # a sha256 mismatch raises
+        if published is None:
+            if not can_make(domain, quality):
+                raise otdf.missing_error(key, target_dir)
+            print(f"[datasets] note: no published target file {otdf.target_file_for(key)} in "
+                  f"{otdf.target_folder(target_dir)[0]}; using a target made with the bundled behaviour policies "
+                  f"(for the paper's target data: dmc data fetch otdf)", file=sys.stderr, flush=True)
+    if given or published is not None:
+        path = Path(given) if given else published
         data = load(path, domain=domain)
     else:
         path = dataset_path(domain, quality, p, 0, role)
@@ -332,12 +354,14 @@ def _train_config(p: RunProfile, seed: int) -> TrainConfig:
 def run(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cpu", seed: int = 0,
         source: "str | Path | None" = None, target: "str | Path | None" = None,
         runs_dir: "str | Path" = "runs", name: str | None = None, quiet: bool = False, wandb: bool = False,
-        publish: "str | Path | None" = None) -> dict:
+        publish: "str | Path | None" = None, target_dir: "str | Path | None" = None) -> dict:
     """Run one experiment end to end and return its summary (also written to ``runs/<name>/result.json``).
 
     Evaluations are logged as TensorBoard scalars under ``runs/<name>/tb/`` and, with ``wandb``, to W&B.
     ``publish``: also write the record as ``<publish>/<profile>/<name>.json`` (the committed ``results/``
-    that ``dmc report`` reads, so later work extends the tables without rerunning)."""
+    that ``dmc report`` reads, so later work extends the tables without rerunning).
+    ``target_dir``: where the task's published target file is looked for when ``target`` is None
+    (else $DMC_TARGET_DIR, else $DMC_HOME/targets/otdf; see ``dmc.data.otdf``)."""
     from dmc.experiments.tracking import Tracker
 
     t = parse_task(task) if isinstance(task, str) else task
@@ -347,7 +371,7 @@ def run(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cp
     out = Path(runs_dir) / name
 
     t0 = time.time()
-    data = _load_datasets(t, p, source, target, quiet)
+    data = _load_datasets(t, p, source, target, quiet, target_dir)
     seconds = {"datasets": time.time() - t0}
     with run_folder(out, manifest(t, a, p, seed, data)):
         prep = _prepare(t, a, p, seed, data, quiet)
@@ -372,7 +396,8 @@ def run(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cp
 def run_seeds(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile" = "cpu",
               seeds: "list[int] | tuple[int, ...]" = (0, 1, 2), source: "str | Path | None" = None,
               target: "str | Path | None" = None, runs_dir: "str | Path" = "runs", quiet: bool = False,
-              wandb: bool = False, publish: "str | Path | None" = None) -> list[dict]:
+              wandb: bool = False, publish: "str | Path | None" = None,
+              target_dir: "str | Path | None" = None) -> list[dict]:
     """``run`` for several seeds in one process, their training vmapped in one jitted call.
 
     Each seed gets its own scores, synthetic data, prior and initial state (the stages are the same
@@ -392,7 +417,7 @@ def run_seeds(task: "str | Task", algo: str = "dmc", profile: "str | RunProfile"
     p = get_run_profile(profile)
     group = Path(runs_dir) / f"{t.name}-{a.name}-{p.name}-seeds{'-'.join(map(str, seeds))}"
     t0 = time.time()
-    data = _load_datasets(t, p, source, target, quiet)
+    data = _load_datasets(t, p, source, target, quiet, target_dir)
     load_seconds = time.time() - t0
     names = [f"{t.name}-{a.name}-{p.name}-s{seed}" for seed in seeds]
     outs = [Path(runs_dir) / n for n in names]

@@ -51,3 +51,31 @@ def parse_task(name: str) -> Task:
 def paper_tasks() -> list[Task]:
     return [parse_task(f"{r}-{s}-{sq}-{tq}") for r in ROBOTS for s in ("gravity", "kinematic")
             for sq in SOURCE_QUALITIES for tq in TARGET_QUALITIES]
+
+
+def task_table(target_dir=None) -> list[dict]:
+    """The paper's 72 tasks with their data and whether each side is available here (JSON-ready).
+
+    ``source``: the D4RL-style dataset spec (domain, quality, size as ``dmc.benchmark.make`` resolves
+    it) and whether the bundled behaviour policies can make it. ``target``: the published OTDF file and
+    its status in the target folder (``dmc.data.otdf``: ``target_dir``, else $DMC_TARGET_DIR, else
+    $DMC_HOME/targets/otdf): "ok" (there, right sha256), "missing" or "mismatch"."""
+    from dmc.benchmark.make import can_make, resolve_amount
+    from dmc.data import otdf
+
+    folder, origin = otdf.target_folder(target_dir)
+    # each of the 24 files hashed once (about 0.05 s in all), not once per task
+    status = {entry.name: otdf.target_status(key, target_dir) for key, entry in otdf.PUBLISHED.items()}
+    rows = []
+    for t in paper_tasks():
+        size, _ = resolve_amount(t.source_domain, t.source_quality, None, None)
+        entry = otdf.published_file(t)
+        rows.append({
+            "task": t.name, "robot": t.robot, "shift": t.shift,
+            "source": {"domain": t.source_domain, "quality": t.source_quality, "size": size,
+                       "available": can_make(t.source_domain, t.source_quality)},
+            "target": {"domain": t.target_domain, "quality": t.target_quality, "file": entry.name,
+                       "path": str(folder / entry.name), "folder_from": origin, "status": status[entry.name],
+                       "available": status[entry.name] == "ok"},
+        })
+    return rows
