@@ -16,6 +16,7 @@ from dmc.errors import DmcError
 # Modules whose ``register`` adds subcommands, in the order ``dmc --help`` lists them.
 COMMAND_MODULES = ["dmc.commands.domains", "dmc.commands.data", "dmc.commands.tasks", "dmc.commands.run",
                    "dmc.commands.sweep",
+                   "dmc.commands.eval",
                    "dmc.commands.demo",
                    "dmc.commands.gap",
                    "dmc.commands.diffuse", "dmc.commands.report"]

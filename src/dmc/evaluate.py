@@ -8,9 +8,13 @@ import numpy as np
 
 from dmc.domains import get_domain, make_env, normalized_score
 
+# Episode i of an evaluation starts from ``reset(seed=EVAL_SEED + i)``: the training loop's evaluations
+# all use it, so an exported policy evaluated with the same episode count sees the same initial states.
+EVAL_SEED = 100_000
+
 
 def evaluate_policy(domain: str, act: Callable[[np.ndarray], np.ndarray], episodes: int = 10,
-                    seed: int = 100_000, max_episode_steps: int = 1000) -> dict:
+                    seed: int = EVAL_SEED, max_episode_steps: int = 1000) -> dict:
     """Return mean/std of the episode returns and the normalized score.
 
     ``act`` maps a batch of observations (n, obs_dim) to actions; all live episodes are batched

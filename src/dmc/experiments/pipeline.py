@@ -313,7 +313,12 @@ def treatment_for(a: Algo, p: RunProfile) -> Treatment:
 
 def _record(t: Task, a: Algo, p: RunProfile, data: dict, prep: dict, res: dict, seconds: dict, name: str,
             out: Path, publish, extra: dict | None = None) -> dict:
-    """The run's result record, written to ``out/result.json`` (and ``publish``) with its metrics."""
+    """The run's result record, written to ``out/result.json`` (and ``publish``) with its metrics.
+
+    The run's policy is exported first (``dmc.policy.export_policy``): ``out/policy.safetensors`` (the
+    final actor), ``out/policy_best.safetensors`` (the best-evaluated one) and the card ``out/policy.json``."""
+    from dmc.policy import export_policy, policy_card
+
     record = {
         "task": t.name, "algo": a.name, "learner": a.learner, "cvae_lambda": prep["lam"],
         "reward_scale": prep["reward_scale"], "seed": prep["seed"], "profile": p.name,
@@ -328,6 +333,8 @@ def _record(t: Task, a: Algo, p: RunProfile, data: dict, prep: dict, res: dict, 
         "stage_seconds": seconds, "inputs": prep["hashes"], "source_file": str(data["src_path"]),
         "target_file": str(data["tar_path"]), "dmc_version": __version__, "stamp": stamp(), **(extra or {}),
     }
+    card = policy_card(record, t.source_domain, t.target_domain, p.eval_episodes, res["best_step"])
+    export_policy(out, res["state"]["actor"].params, card, best_params=res.get("best_actor"))
     write_text_atomic(out / "result.json", json.dumps(record, indent=2))
     if publish is not None:
         check_name(p.name, "profile name")

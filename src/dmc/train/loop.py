@@ -103,18 +103,26 @@ def make_chunk(update: Callable, treatment: Treatment, cfg: TrainConfig, length:
     return jax.jit(run)
 
 
-def _save(path: Path, state, curves: list[list[dict]], vmapped: bool) -> None:
-    """The checkpoint carries the sha256 of its own payload, so a file changed in place is caught."""
+def _save(path: Path, state, curves: list[list[dict]], vmapped: bool, best: list[dict | None] | None = None) -> None:
+    """The checkpoint carries the sha256 of its own payload, so a file changed in place is caught.
+
+    ``best[i]`` (``{"step", "normalized", "actor"}`` or None) is seed i's best-evaluated actor, kept
+    so that a resumed run still exports the actor of its best evaluation."""
+    best_blob = {str(i): {"step": int(b["step"]), "normalized": float(b["normalized"]),
+                          "actor": serialization.to_state_dict(b["actor"])}
+                 for i, b in enumerate(best or []) if b is not None}
     payload = serialization.msgpack_serialize({"state": serialization.to_state_dict(jax.device_get(state)),
-                                               "curve": json.dumps(curves if vmapped else curves[0])})
+                                               "curve": json.dumps(curves if vmapped else curves[0]),
+                                               "best": best_blob})
     blob = {"sha256": hashlib.sha256(payload).hexdigest(), "payload": payload}
     with atomic_path(path) as tmp:
         Path(tmp).write_bytes(serialization.msgpack_serialize(blob))
 
 
 def _load(path: Path, template, vmapped: bool):
-    """(state, curves) from a checkpoint; a DmcError if it is damaged (a checkpoint of an older dmc,
-    without its own hash, loads as before)."""
+    """(state, curves, best) from a checkpoint; a DmcError if it is damaged (a checkpoint of an older
+    dmc, without its own hash, loads as before). ``best`` is one entry per seed (see ``_save``); a
+    checkpoint of an older dmc has no best actors, and ``best`` is None for each seed."""
     try:
         blob = serialization.msgpack_restore(path.read_bytes())
         if "payload" in blob:
@@ -123,11 +131,23 @@ def _load(path: Path, template, vmapped: bool):
             blob = serialization.msgpack_restore(blob["payload"])
         curves = json.loads(blob["curve"])
         state = serialization.from_state_dict(template, blob["state"])
+        n = len(curves) if vmapped else 1
+        actor_template = jax.tree.map(lambda x: x[0], state["actor"].params) if vmapped else state["actor"].params
+        best: list[dict | None] = [None] * n
+        for key, b in (blob.get("best") or {}).items():
+            best[int(key)] = {"step": int(b["step"]), "normalized": float(b["normalized"]),
+                              "actor": serialization.from_state_dict(actor_template, b["actor"])}
     except DmcError:
         raise
     except Exception as e:  # msgpack, JSON and tree-structure errors of a truncated or foreign file
         raise DmcError(f"{path}: unreadable checkpoint ({type(e).__name__}: {e})") from None
-    return state, (curves if vmapped else [curves])
+    return state, (curves if vmapped else [curves]), best
+
+
+def _actor_params(state, i: int, vmapped: bool):
+    """Seed i's actor parameters as host (NumPy) arrays."""
+    params = state["actor"].params
+    return jax.device_get(jax.tree.map(lambda x: x[i], params) if vmapped else params)
 
 
 def stack_states(states: list[dict]) -> dict:
@@ -197,6 +217,11 @@ def train_offline(
     which says whether a collapse in the target is the shift or instability). ``on_eval(row)`` is
     called with each new row once it is checkpointed (logging; not called for resumed rows).
     ``n_real``: rows of ``source`` from there on are synthetic.
+
+    ``best_actor`` is the actor's parameters (NumPy) at the evaluation with the highest normalized
+    score, ``best_step`` that evaluation's step (the first one on a tie); ``state`` is the final state.
+    A run resumed from a checkpoint of an older dmc, which kept no best actor, has ``best_actor`` None
+    unless an evaluation after the resume beat the best before it.
     """
     return train_offline_seeds([state], update, [source], [source_scores], [target], eval_domain, treatment, cfg,
                                out, quiet, None if on_eval is None else [on_eval], source_domain, n_real)[0]
@@ -238,12 +263,19 @@ def train_offline_seeds(
     ckpt = out / "checkpoint.msgpack"
     state = stack_states(states) if vmapped else states[0]
     curves: list[list[dict]] = [[] for _ in range(n)]
+    best: list[dict | None] = [None] * n  # per seed: the actor of the best evaluation so far
     if ckpt.exists():
         try:
-            state, curves = _load(ckpt, state, vmapped)
+            state, curves, best = _load(ckpt, state, vmapped)
         except DmcError as e:
             print(f"[train] {e}; starting the training over from step 0", file=sys.stderr, flush=True)
             ckpt.unlink()
+        if any(c and b is None for c, b in zip(curves, best)):
+            print(f"[train] {ckpt} was written by an older dmc and holds no best-evaluated actor; the best actor "
+                  "is none until an evaluation beats the best so far", file=sys.stderr, flush=True)
+    # the score a new evaluation must beat to become the best (a resumed old checkpoint: its curve's best)
+    best_score = [b["normalized"] if b is not None else max((r["normalized"] for r in c), default=-np.inf)
+                  for c, b in zip(curves, best)]
     write_text_atomic(out / "train_config.json", json.dumps({**asdict(cfg), "treatment": asdict(treatment),
                                                              "vmapped_seeds": n}, indent=2))
     if vmapped:
@@ -274,7 +306,10 @@ def train_offline_seeds(
             ev["source_action_mse"] = probe_mse(src_probe, lambda o: act(s_i, o))
             rows.append({"step": done, **ev, **m_i, "seconds": time.time() - t0})
             curves[i].append(rows[-1])
-        _save(ckpt, state, curves, vmapped)
+            if ev["normalized"] > best_score[i]:  # ties keep the earlier actor
+                best_score[i] = ev["normalized"]
+                best[i] = {"step": done, "normalized": ev["normalized"], "actor": _actor_params(state, i, vmapped)}
+        _save(ckpt, state, curves, vmapped, best)
         for i, row in enumerate(rows):
             if on_evals is not None:
                 on_evals[i](row)
@@ -285,6 +320,8 @@ def train_offline_seeds(
     for i in range(n):
         scores = [row["normalized"] for row in curves[i]]
         s_i = jax.tree.map(lambda x: x[i], state) if vmapped else state
+        best_step = next(row["step"] for row in curves[i] if row["normalized"] == max(scores))
         results.append({"normalized_score": {"last": scores[-1], "best": max(scores)}, "curve": curves[i],
-                        "state": s_i})
+                        "state": s_i, "best_actor": None if best[i] is None else best[i]["actor"],
+                        "best_step": best_step})
     return results
