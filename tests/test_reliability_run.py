@@ -171,10 +171,10 @@ def test_a_made_dataset_changed_in_place_is_made_again(tmp_path, monkeypatch, ca
 
     monkeypatch.setenv("DMC_HOME", str(tmp_path))
     p = get_run_profile("demo", source_size=300)
-    path = dataset_path("hopper-source", "medium", p, 0, "source")
+    path, digest = dataset_path("hopper-source", "medium", p, 0, "source")
     original = path.read_bytes()
     _flip_byte(path, 0.6)
-    assert dataset_path("hopper-source", "medium", p, 0, "source") == path
+    assert dataset_path("hopper-source", "medium", p, 0, "source") == (path, digest)
     assert "changed since it was made" in capsys.readouterr().err
     assert path.read_bytes() == original
 

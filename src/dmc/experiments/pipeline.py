@@ -49,8 +49,9 @@ def _save_npy(path: Path, array: np.ndarray) -> None:
         np.save(f, array)  # a file object: np.save(path) would append ".npy" to the temp name
 
 
-def dataset_path(domain: str, quality: str, profile: RunProfile, seed: int, role: str) -> Path:
-    """Make (or reuse) the dataset of ``quality`` in ``domain`` with the bundled behaviour policies.
+def dataset_path(domain: str, quality: str, profile: RunProfile, seed: int, role: str) -> tuple[Path, str]:
+    """Make (or reuse) the dataset of ``quality`` in ``domain`` with the bundled behaviour policies;
+    return its path and sha256.
 
     A made file's sha256 is kept beside it (``NAME.sha256``); a file that no longer has it is made again."""
     from dmc.benchmark.make import default_path, make_dataset
@@ -58,19 +59,20 @@ def dataset_path(domain: str, quality: str, profile: RunProfile, seed: int, role
     size = profile.source_size if role == "source" else None
     episodes = profile.target_episodes if role == "target" else None
     path = default_path(domain, quality, seed, size, episodes)
-    stamp = path.with_name(path.name + ".sha256")
+    sidecar = path.with_name(path.name + ".sha256")
     if path.exists():
         digest = file_sha256(path)
-        if not stamp.exists():  # made by an older dmc: adopt it
-            write_text_atomic(stamp, digest)
-        elif stamp.read_text().strip() != digest:
+        if not sidecar.exists():  # made by an older dmc: adopt it
+            write_text_atomic(sidecar, digest)
+        elif sidecar.read_text().strip() != digest:
             print(f"[datasets] {path} changed since it was made (sha256 mismatch); making it again",
                   file=sys.stderr, flush=True)
             path.unlink()
     if not path.exists():
         make_dataset(domain, quality, size=size, episodes=episodes, seed=seed, out=path)
-        write_text_atomic(stamp, file_sha256(path))
-    return path
+        digest = file_sha256(path)
+        write_text_atomic(sidecar, digest)
+    return path, digest
 
 
 def _stage_scores(estimator: str | None, source, target, hashes, profile, quiet, seed=0) -> tuple[np.ndarray, str]:
@@ -189,15 +191,16 @@ def score_histograms(scores: np.ndarray, synthetic: np.ndarray | None, estimator
 
 
 def _load_datasets(t: Task, p: RunProfile, source, target, quiet: bool, target_dir=None) -> dict:
-    src, src_path = _load_role(t.source_domain, t.source_quality, p, source, "source")
-    tar, tar_path = _load_role(t.target_domain, t.target_quality, p, target, "target", target_dir=target_dir)
+    src, src_path, src_hash = _load_role(t.source_domain, t.source_quality, p, source, "source")
+    tar, tar_path, tar_hash = _load_role(t.target_domain, t.target_quality, p, target, "target",
+                                         target_dir=target_dir)
     _say(quiet, f"[datasets] source {src_path} ({len(src)}), target {tar_path} ({len(tar)})")
     return {"src": src, "tar": tar, "src_path": src_path, "tar_path": tar_path,
-            "hashes": {"source": file_sha256(src_path), "target": file_sha256(tar_path)}}
+            "hashes": {"source": src_hash, "target": tar_hash}}
 
 
 def _load_role(domain: str, quality: str, p: RunProfile, given, role: str,
-               target_dir=None) -> tuple[Transitions, Path]:
+               target_dir=None) -> tuple[Transitions, Path, str]:
     """A given file, or the made dataset of the cache, checked against the task (``check_for_domain``:
     another robot's or the other role's data is refused, actions out of bounds and small files warn).
     A made file that no longer loads is said in one line and made again; a given file's error is the user's.
@@ -225,20 +228,21 @@ def _load_role(domain: str, quality: str, p: RunProfile, given, role: str,
     if given or published is not None:
         path = Path(given) if given else published
         data = load(path, domain=domain)
+        digest = file_sha256(path)
     else:
-        path = dataset_path(domain, quality, p, 0, role)
+        path, digest = dataset_path(domain, quality, p, 0, role)
         try:
             data = load(path, domain=domain)
         except DmcError as e:
             print(f"[datasets] the made {role} dataset {path} does not load ({e}); making it again",
                   file=sys.stderr, flush=True)
             path.unlink(missing_ok=True)
-            path = dataset_path(domain, quality, p, 0, role)
+            path, digest = dataset_path(domain, quality, p, 0, role)
             data = load(path, domain=domain)
     batch = TrainConfig.batch_source if role == "source" else TrainConfig.batch_target
     for warning in check_for_domain(data, path, domain, role, batch_size=batch):
         print(f"[datasets] warning: {warning}", file=sys.stderr, flush=True)
-    return data, path
+    return data, path, digest
 
 
 def _prepare(t: Task, a: Algo, p: RunProfile, seed: int, data: dict, quiet: bool) -> dict:

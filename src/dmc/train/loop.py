@@ -144,12 +144,6 @@ def _load(path: Path, template, vmapped: bool):
     return state, (curves if vmapped else [curves]), best
 
 
-def _actor_params(state, i: int, vmapped: bool):
-    """Seed i's actor parameters as host (NumPy) arrays."""
-    params = state["actor"].params
-    return jax.device_get(jax.tree.map(lambda x: x[i], params) if vmapped else params)
-
-
 def stack_states(states: list[dict]) -> dict:
     """The seeds' states as one pytree with a leading seed axis on every leaf. The first state's
     structure is used: each seed's TrainStates hold their own (equal) optimiser closures, which
@@ -308,7 +302,7 @@ def train_offline_seeds(
             curves[i].append(rows[-1])
             if ev["normalized"] > best_score[i]:  # ties keep the earlier actor
                 best_score[i] = ev["normalized"]
-                best[i] = {"step": done, "normalized": ev["normalized"], "actor": _actor_params(state, i, vmapped)}
+                best[i] = {"step": done, "normalized": ev["normalized"], "actor": jax.device_get(s_i["actor"].params)}
         _save(ckpt, state, curves, vmapped, best)
         for i, row in enumerate(rows):
             if on_evals is not None:
