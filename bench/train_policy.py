@@ -13,7 +13,8 @@ domain, as the hopper-gravity policies were made).
 ``--keep DIR`` (default ``bench/sac/<domain>``) is the part of the run meant to be committed as it
 goes, so that a multi-hour job survives the machine: the curve, the config, ``resume.msgpack``
 (weights without the optimiser moments or buffer) and the actor snapshots a later pick may need
-(every evaluation up to ``--dense-until`` steps, then every ``--export-every``). When ``--out``
+(every evaluation up to ``--dense-until`` steps, then every ``--export-every``, and the current
+picks). When ``--out``
 has no state but ``DIR`` has, the run is restored from it: the snapshots and the curve go back
 into ``--out`` and SAC resumes from ``resume.msgpack`` with a fresh optimiser and a refilled buffer.
 """
@@ -76,9 +77,10 @@ def main() -> None:
     while True:
         cfg = dataclasses.replace(base, total_steps=min(stop, args.steps))
         train_sac(args.domain, args.out, cfg, init_actor=init, quiet=True, resume_from=resume)
-        keep_run(Path(args.out), keep, args.export_every, args.dense_until)
         dest = export_policies(args.out, args.domain, args.dest, source_run=origin)
         card = json.loads((Path(dest) / "card.json").read_text())
+        keep_run(Path(args.out), keep, args.export_every, args.dense_until,
+                 picks={ck["step"] for ck in card["checkpoints"].values()})  # the picks survive the machine
         picks = {k: round(v["return_mean"]) for k, v in card["checkpoints"].items() if not k.startswith("replay")}
         print(json.dumps({"step": cfg.total_steps, **picks}), flush=True)
         if cfg.total_steps >= args.steps:

@@ -38,6 +38,19 @@ def test_pick_checkpoints_prefers_the_medium_band():
     assert [r["step"] for r in p["replay"]] == [1, 2, 3]
 
 
+def test_pick_checkpoints_takes_d4rls_medium_level_where_given():
+    """Ant's expert is 4,200 where D4RL's medium is 3,000: 40% of the expert (1,680) is no medium."""
+    curve = [{"step": s, "return_mean": r, "return_std": 1.0}
+             for s, r in [(1, 500), (2, 1700), (3, 2500), (4, 2950), (5, 3600), (6, 4200), (7, 3100)]]
+    rel = pick_checkpoints(curve)
+    assert rel["medium"]["step"] == 2 and rel["medium_rule"] == "40% of the expert"
+    p = pick_checkpoints(curve, replay_count=10, medium_return=3000.0)
+    assert p["medium"]["step"] == 4 and p["medium_in_band"] and p["medium_target"] == 3000.0
+    assert [r["step"] for r in p["replay"]] == [1, 2, 3, 4]  # the sequence ends at the medium
+    assert pick_checkpoints(curve, medium_return=9000.0)["medium"]["step"] == 6  # never above the expert
+    assert not pick_checkpoints(curve[:2], medium_return=3000.0)["medium_in_band"]
+
+
 @pytest.fixture()
 def weights(sac_run, tmp_path, monkeypatch):
     monkeypatch.setattr(policies, "WEIGHTS", tmp_path / "weights")
@@ -125,6 +138,9 @@ def test_a_kept_run_restores_on_a_machine_that_lost_the_run_folder(sac_run, tmp_
     assert keep_run(sac_run, keep, every=800, dense_until=400) == 1200
     kept = sorted(p.stem for p in (keep / "snapshots").glob("*.safetensors"))
     assert kept == ["step_00000400", "step_00000800"]  # 1200 is neither dense nor a multiple of 800
+    picked = tmp_path / "picked"
+    keep_run(sac_run, picked, every=800, dense_until=0, picks={1200})  # a current pick survives too
+    assert sorted(p.stem for p in (picked / "snapshots").glob("*.safetensors")) == ["step_00000800", "step_00001200"]
     fresh = tmp_path / "fresh"
     resume = restore_run(keep, fresh)
     assert resume == str(keep / "resume.msgpack")

@@ -86,20 +86,32 @@ def read_card(domain: str) -> dict:
     return json.loads(path.read_text())
 
 
-def pick_checkpoints(curve: list[dict], medium_band=(1 / 3, 1 / 2), replay_count: int = 10) -> dict:
-    """Choose the expert (best evaluation), the medium (closest to 40% of the expert's return,
-    preferring the band [1/3, 1/2]) and an evenly spaced replay sequence up to the medium."""
+# D4RL's medium level per robot (return of its early-stopped SAC medium policy): where a robot's
+# expert is not D4RL's, 40% of our expert lands far from D4RL's medium (Ant: 1,600 against 3,000).
+# Hopper and Walker2d keep the relative rule their bundled policies were picked by.
+MEDIUM_RETURN = {"halfcheetah": 4800.0, "ant": 3000.0}
+
+
+def pick_checkpoints(curve: list[dict], medium_band=(1 / 3, 1 / 2), replay_count: int = 10,
+                     medium_return: float | None = None) -> dict:
+    """Choose the expert (best evaluation), the medium and an evenly spaced replay sequence up to it.
+
+    The medium is the evaluation before the expert closest to ``medium_return`` where given (D4RL's
+    level, ``MEDIUM_RETURN``; "in band" then means within 15% of it), else closest to 40% of the
+    expert's return ("in band": inside ``medium_band`` of the expert's)."""
     if not curve:
         raise DmcError("the SAC run has no evaluations yet")
     best = max(curve, key=lambda r: r["return_mean"])
-    target = 0.4 * best["return_mean"]
+    target = 0.4 * best["return_mean"] if medium_return is None else min(medium_return, best["return_mean"])
     before = [r for r in curve if r["step"] <= best["step"]]
     medium = min(before, key=lambda r: abs(r["return_mean"] - target))
     seq = [r for r in curve if r["step"] <= medium["step"]]
     idx = np.unique(np.linspace(0, len(seq) - 1, min(replay_count, len(seq))).round().astype(int))
-    lo, hi = medium_band
-    return {"expert": best, "medium": medium, "replay": [seq[i] for i in idx],
-            "medium_in_band": bool(lo * best["return_mean"] <= medium["return_mean"] <= hi * best["return_mean"])}
+    lo, hi = (0.85 * medium_return, 1.15 * medium_return) if medium_return is not None else \
+        (medium_band[0] * best["return_mean"], medium_band[1] * best["return_mean"])
+    return {"expert": best, "medium": medium, "replay": [seq[i] for i in idx], "medium_target": target,
+            "medium_rule": "40% of the expert" if medium_return is None else f"D4RL's medium level {medium_return:g}",
+            "medium_in_band": bool(lo <= medium["return_mean"] <= hi)}
 
 
 def export_policies(run_dir: "str | Path", domain: str, dest: "str | Path | None" = None,
@@ -114,7 +126,7 @@ def export_policies(run_dir: "str | Path", domain: str, dest: "str | Path | None
     last = curve[-1]["step"] if curve else 0
     # A run restored from committed files keeps only some early snapshots: pick among those.
     curve = [r for r in curve if (run_dir / "snapshots" / f"step_{r['step']:08d}.msgpack").exists()]
-    picks = pick_checkpoints(curve)
+    picks = pick_checkpoints(curve, medium_return=MEDIUM_RETURN.get(d.robot.name) if d.shift == "source" else None)
     chosen = {"expert": picks["expert"], "medium": picks["medium"]}
     if d.shift == "source":
         chosen.update({f"replay_{i:02d}": r for i, r in enumerate(picks["replay"])})
@@ -126,6 +138,7 @@ def export_policies(run_dir: "str | Path", domain: str, dest: "str | Path | None
             "batch": config["batch"], "utd": config["utd"], "lr": config["lr"], "warmup": config["warmup"],
             "training_steps": last, "fine_tuned_from": source_run,
             "evaluation": "deterministic (tanh of the mean), 10 episodes", "medium_in_band": picks["medium_in_band"],
+            "medium_rule": picks["medium_rule"], "medium_target": picks["medium_target"],
             "checkpoints": {}}
     from dmc.benchmark.sac import read_snapshot
 

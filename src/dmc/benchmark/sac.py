@@ -240,10 +240,11 @@ def write_resume(run_dir: "str | Path", path: "str | Path") -> int:
     return int(blob["step"])
 
 
-def keep_run(run: Path, keep: Path, every: int, dense_until: int) -> int:
+def keep_run(run: Path, keep: Path, every: int, dense_until: int, picks=()) -> int:
     """Copy the committable part of ``run`` into ``keep``: the curve, the config, `write_resume`'s
     file and the actor snapshots a later pick may need (every evaluation up to ``dense_until``
-    steps, then every ``every``). Returns the step kept."""
+    steps, then every ``every``), and those of the current ``picks`` (steps), which can sit in
+    between. Returns the step kept."""
     from safetensors.numpy import save_file
 
     from dmc.benchmark.policies import actor_tensors
@@ -255,7 +256,7 @@ def keep_run(run: Path, keep: Path, every: int, dense_until: int) -> int:
     for snap in sorted((run / "snapshots").glob("step_*.msgpack")):
         step = int(snap.stem.split("_")[1])
         dest = keep / "snapshots" / f"{snap.stem}.safetensors"
-        if (step <= dense_until or step % every == 0) and not dest.exists():
+        if (step <= dense_until or step % every == 0 or step in picks) and not dest.exists():
             with atomic_path(dest) as tmp:
                 save_file(actor_tensors(read_snapshot(snap)), str(tmp))
     return write_resume(run, keep / "resume.msgpack")
