@@ -89,6 +89,37 @@ def test_resume_gives_identical_parameters(tmp_path):
     assert len(resumed["curve"]) == 3
 
 
+def test_a_checkpoint_in_the_older_dict_layout_resumes_into_the_typed_state(tmp_path):
+    """Learner states were string-keyed dicts that left "prior" out without a prior; the typed state
+    writes the same field names, and such an older checkpoint resumes bitwise."""
+    from dmc import checkpoint
+    from dmc.agents import IQLState
+    from dmc.train.loop import TRAIN_FORMAT
+
+    src = rollout("hopper-source", random_policy(3), size=1500, seed=0)
+    tar = _dataset("hopper-gravity", 400, seed=2, noise=0.1)
+    cfg = IQLConfig(hidden=(32, 32), steps=300, cvae_lambda=0.0)
+    state = init_iql(jax.random.PRNGKey(1), 11, 3, cfg)
+    assert isinstance(state, IQLState) and state.prior is None
+    scores = np.ones(len(src), np.float32)
+
+    def run(out, n):
+        return train_offline(state, make_update(cfg), src, scores, tar, "hopper-gravity", Treatment(),
+                             TrainConfig(steps=n, eval_every=100, eval_episodes=1), tmp_path / out, quiet=True)
+
+    full = run("full", 300)
+    run("old", 100)
+    ckpt = tmp_path / "old" / "checkpoint.msgpack"
+    blob = checkpoint.read(ckpt, TRAIN_FORMAT, "test")
+    assert set(blob["state"]) == {"key", "step", "actor", "q", "q_target", "v", "prior"}
+    blob["state"].pop("prior")  # what an older dmc wrote
+    checkpoint.write(ckpt, blob, TRAIN_FORMAT)
+    resumed = run("old", 300)
+    assert isinstance(resumed["state"], IQLState) and resumed["state"].prior is None
+    for a, b in zip(jax.tree.leaves(full["state"]), jax.tree.leaves(resumed["state"]), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 def _seed_setups(n_seeds: int, steps: int = 200):
     """Per-seed states (own init key and own CVAE prior) and per-seed scores on shared data."""
     src = rollout("hopper-source", random_policy(3), size=1500, seed=0)
@@ -118,7 +149,7 @@ def test_vmapped_seeds_match_separate_runs(tmp_path):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)
         assert [r["step"] for r in together[i]["curve"]] == [100, 200]
     # the seeds really are different runs (own init, prior and scores), not one run copied
-    a0, a1 = (np.asarray(jax.tree.leaves(t["state"]["actor"].params)[0]) for t in together)
+    a0, a1 = (np.asarray(jax.tree.leaves(t["state"].actor.params)[0]) for t in together)
     assert not np.allclose(a0, a1)
 
 

@@ -9,6 +9,7 @@ import pytest
 from dmc.agents import Treatment
 from dmc.agents.bosa import bosa_q_loss
 from dmc.agents.srpo import SRPOConfig, init_srpo, make_srpo_update, srpo_bonus
+from dmc.agents.state import IQLState
 from dmc.agents.treatments import keep_top
 from dmc.benchmark import random_policy, rollout
 from dmc.data import write_hdf5
@@ -97,10 +98,11 @@ def test_srpo_raises_the_rewards_of_high_discriminator_states():
     v = TrainState.create(apply_fn=lambda p, o: o[:, 0], params={}, tx=optax.identity())
 
     def fake_iql(state, src, tar):  # report the rewards IQL would see
-        return dict(state), {"rew": src["rew"]}
+        return state, {"rew": src["rew"]}
 
     cfg = SRPOConfig(hidden=(16,), lr=1e-2)
-    state = init_srpo(jax.random.PRNGKey(0), 2, {"v": v, "key": jax.random.PRNGKey(1), "step": 0}, cfg)
+    iql = IQLState(key=jax.random.PRNGKey(1), step=0, actor=None, q=None, q_target=None, v=v)  # only V is read
+    state = init_srpo(jax.random.PRNGKey(0), 2, iql, cfg)
     update = jax.jit(make_srpo_update(fake_iql, cfg))
     obs = jnp.asarray(np.random.default_rng(0).normal(size=(32, 2)), jnp.float32)
     src = {"obs": obs, "act": jnp.zeros((32, 1)), "rew": jnp.zeros(32), "nxt": obs, "done": jnp.zeros(32),

@@ -138,7 +138,7 @@ def test_every_switch_changes_the_update():
         new, metrics = make_update(cfg, model)(state, src, tar)
         assert {"q_src", "q_tar", "v_src", "v_tar", "actor_std", "synthetic_share_kept",
                 "awr_weight_p50", "prior_log_lik"} <= set(metrics)
-        return jax.tree.leaves(new["actor"].params), jax.tree.leaves(new["q"].params), metrics
+        return jax.tree.leaves(new.actor.params), jax.tree.leaves(new.q.params), metrics
 
     base_a, base_q, base_m = actor_after()
     for fields in ({"actor_loss": "gaussian"}, {"prior": "elbo"}, {"prior_states": "target"}):

@@ -98,7 +98,7 @@ def test_load_policy_acts_exactly_as_the_training_time_policy_action(done, rando
     got = final(obs)
     assert isinstance(got, np.ndarray) and got.shape == (64, 3) and np.array_equal(got, expected)
     assert np.allclose(final(obs[0]), expected[0], atol=1e-6) and final(obs[0]).shape == (3,)
-    best_state = {**state, "actor": state["actor"].replace(params=best["actor"])}
+    best_state = state.replace(actor=state.actor.replace(params=best["actor"]))
     assert np.array_equal(dmc.load_policy(folder, best=True)(obs), np.asarray(act(best_state, obs)))
     with pytest.raises(DmcError, match="expected observations of shape"):
         final(obs[:, :5])
@@ -251,12 +251,12 @@ def test_the_loop_keeps_each_seeds_best_actor_across_a_resume(random_policy_file
         return all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
 
     assert first[0]["best_step"] == second[0]["best_step"] == 200
-    assert same(first[0]["best_actor"], first[0]["state"]["actor"].params)  # the actor evaluated at step 200
-    assert same(second[0]["best_actor"], first[0]["state"]["actor"].params)
-    assert not same(second[0]["best_actor"], second[0]["state"]["actor"].params)
+    assert same(first[0]["best_actor"], first[0]["state"].actor.params)  # the actor evaluated at step 200
+    assert same(second[0]["best_actor"], first[0]["state"].actor.params)
+    assert not same(second[0]["best_actor"], second[0]["state"].actor.params)
     if n == 2:
         assert first[1]["best_step"] == second[1]["best_step"] == 100
-        assert not same(first[1]["best_actor"], first[1]["state"]["actor"].params)
+        assert not same(first[1]["best_actor"], first[1]["state"].actor.params)
         assert same(second[1]["best_actor"], first[1]["best_actor"])
 
 

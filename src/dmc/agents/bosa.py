@@ -25,6 +25,7 @@ from flax.training.train_state import TrainState
 from dmc.agents.cvae import CVAE, elbo
 from dmc.agents.iql import prior_params, td_loss
 from dmc.agents.networks import GaussianActor, TwinQ
+from dmc.agents.state import BOSAState
 
 
 @dataclass(frozen=True)
@@ -37,20 +38,16 @@ class BOSAConfig:
     policy_lambda: float = 0.1  # lambda_pi of the behaviour-support term
 
 
-def init_bosa(key, obs_dim: int, action_dim: int, cfg: BOSAConfig = BOSAConfig(), prior=None) -> dict:
+def init_bosa(key, obs_dim: int, action_dim: int, cfg: BOSAConfig = BOSAConfig(), prior=None) -> BOSAState:
     k_q, k_a, key = jax.random.split(key, 3)
     o, a = jnp.zeros((1, obs_dim)), jnp.zeros((1, action_dim))
     q_net, actor = TwinQ(cfg.hidden), GaussianActor(action_dim, cfg.hidden)
     q_params, a_params = q_net.init(k_q, o, a), actor.init(k_a, o)
-    return {
-        "q": TrainState.create(apply_fn=q_net.apply, params=q_params, tx=optax.adam(cfg.lr)),
-        "q_target": q_params,
-        "actor": TrainState.create(apply_fn=actor.apply, params=a_params, tx=optax.adam(cfg.lr)),
-        "actor_target": a_params,
-        "key": key,
-        "step": jnp.zeros((), jnp.int32),
-        **({"prior": prior} if prior is not None else {}),  # the behaviour CVAE, as in init_iql
-    }
+    return BOSAState(
+        key=key, step=jnp.zeros((), jnp.int32),
+        actor=TrainState.create(apply_fn=actor.apply, params=a_params, tx=optax.adam(cfg.lr)), actor_target=a_params,
+        q=TrainState.create(apply_fn=q_net.apply, params=q_params, tx=optax.adam(cfg.lr)), q_target=q_params,
+        prior=prior)  # the behaviour CVAE, as in init_iql
 
 
 def bosa_q_loss(q_pred, target, omega_src, n_src: int, value_weight: float):
@@ -65,11 +62,11 @@ def make_bosa_update(cfg: BOSAConfig, cvae_model: CVAE | None = None, cvae_beta:
         cvae_params = prior_params(state, use_prior)
         n_src = src["obs"].shape[0]
         cat = {k: jnp.concatenate([src[k], tar[k]]) for k in ("obs", "act", "rew", "nxt", "done")}
-        key, k_prior = jax.random.split(state["key"])
-        q_state, actor = state["q"], state["actor"]
+        key, k_prior = jax.random.split(state.key)
+        q_state, actor = state.q, state.actor
 
-        nxt_act = actor.apply_fn(state["actor_target"], cat["nxt"])[0]
-        q_next = q_state.apply_fn(state["q_target"], cat["nxt"], nxt_act).min(0)
+        nxt_act = actor.apply_fn(state.actor_target, cat["nxt"])[0]
+        q_next = q_state.apply_fn(state.q_target, cat["nxt"], nxt_act).min(0)
         target = jax.lax.stop_gradient(cat["rew"] + cfg.gamma * (1.0 - cat["done"]) * q_next)
 
         def q_loss_fn(p):
@@ -91,9 +88,9 @@ def make_bosa_update(cfg: BOSAConfig, cvae_model: CVAE | None = None, cvae_beta:
         (a_loss, log_b), g = jax.value_and_grad(actor_loss_fn, has_aux=True)(actor.params)
         actor = actor.apply_gradients(grads=g)
 
-        new = {**state, "q": q_state, "actor": actor, "key": key, "step": state["step"] + 1,
-               "q_target": optax.incremental_update(q_state.params, state["q_target"], cfg.polyak),
-               "actor_target": optax.incremental_update(actor.params, state["actor_target"], cfg.polyak)}
+        new = state.replace(q=q_state, actor=actor, key=key, step=state.step + 1,
+                            q_target=optax.incremental_update(q_state.params, state.q_target, cfg.polyak),
+                            actor_target=optax.incremental_update(actor.params, state.actor_target, cfg.polyak))
         metrics = {"q_loss": q_loss, "actor_loss": a_loss, "prior_log_lik": log_b,
                    "q_next_mean": q_next.mean(), "omega_mean": src["omega"].mean(),
                    "omega_kept": (src["omega"] > 0).mean()}

@@ -32,6 +32,7 @@ from flax.training.train_state import TrainState
 
 from dmc.agents.cvae import CVAE, dataset_log_prob, elbo
 from dmc.agents.networks import GaussianActor, TwinQ, ValueNet, gaussian_log_prob
+from dmc.agents.state import IQLState
 
 
 @dataclass(frozen=True)
@@ -83,7 +84,7 @@ def expectile_loss(diff, tau):
     return jnp.abs(tau - (diff < 0).astype(diff.dtype)) * diff**2
 
 
-def init_iql(key, obs_dim: int, action_dim: int, cfg: IQLConfig, prior=None) -> dict:
+def init_iql(key, obs_dim: int, action_dim: int, cfg: IQLConfig, prior=None) -> IQLState:
     """The learner state; ``prior`` (the target-behaviour CVAE's parameters) rides in it as a constant,
     so that states of several seeds, each with its own prior, stack and vmap as one."""
     k_q, k_v, k_a, key = jax.random.split(key, 4)
@@ -91,15 +92,12 @@ def init_iql(key, obs_dim: int, action_dim: int, cfg: IQLConfig, prior=None) -> 
     q_net, v_net, actor = TwinQ(cfg.hidden), ValueNet(cfg.hidden), GaussianActor(action_dim, cfg.hidden)
     q_params = q_net.init(k_q, o, a)
     schedule = optax.cosine_decay_schedule(cfg.lr, cfg.steps)
-    return {
-        "q": TrainState.create(apply_fn=q_net.apply, params=q_params, tx=optax.adam(cfg.lr)),
-        "q_target": q_params,
-        "v": TrainState.create(apply_fn=v_net.apply, params=v_net.init(k_v, o), tx=optax.adam(cfg.lr)),
-        "actor": TrainState.create(apply_fn=actor.apply, params=actor.init(k_a, o), tx=optax.adam(schedule)),
-        "key": key,
-        "step": jnp.zeros((), jnp.int32),
-        **({"prior": prior} if prior is not None else {}),
-    }
+    return IQLState(
+        key=key, step=jnp.zeros((), jnp.int32),
+        actor=TrainState.create(apply_fn=actor.apply, params=actor.init(k_a, o), tx=optax.adam(schedule)),
+        q=TrainState.create(apply_fn=q_net.apply, params=q_params, tx=optax.adam(cfg.lr)), q_target=q_params,
+        v=TrainState.create(apply_fn=v_net.apply, params=v_net.init(k_v, o), tx=optax.adam(cfg.lr)),
+        prior=prior)
 
 
 def td_loss(q_pred, target, omega_src, n_src: int, norm: str = "split"):
@@ -146,7 +144,8 @@ def make_update(cfg: IQLConfig, cvae_model: CVAE | None = None, cvae_beta: float
     """The pure update ``(state, src, tar) -> (state, metrics)``.
 
     ``src``/``tar`` are dicts of obs, act, rew, nxt, done; ``src["omega"]`` holds the TD weights.
-    With ``cvae_model`` and lambda > 0 the prior's parameters are read from ``state["prior"]``.
+    With ``cvae_model`` and lambda > 0 the prior's parameters are read from ``state.prior``. Any state
+    with IQL's fields works (``SRPOState``'s discriminator passes through untouched).
     """
     use_prior = cvae_model is not None and cfg.cvae_lambda > 0
 
@@ -154,11 +153,11 @@ def make_update(cfg: IQLConfig, cvae_model: CVAE | None = None, cvae_beta: float
         cvae_params = prior_params(state, use_prior)
         n_src = src["obs"].shape[0]
         cat = {k: jnp.concatenate([src[k], tar[k]]) for k in ("obs", "act", "rew", "nxt", "done")}
-        key, k_prior = jax.random.split(state["key"])
-        q_state, v_state, actor = state["q"], state["v"], state["actor"]
+        key, k_prior = jax.random.split(state.key)
+        q_state, v_state, actor = state.q, state.v, state.actor
 
         # V: expectile regression on the target network's min Q.
-        q_t = q_state.apply_fn(state["q_target"], cat["obs"], cat["act"]).min(0)
+        q_t = q_state.apply_fn(state.q_target, cat["obs"], cat["act"]).min(0)
 
         def v_loss_fn(p):
             v = v_state.apply_fn(p, cat["obs"])
@@ -192,9 +191,8 @@ def make_update(cfg: IQLConfig, cvae_model: CVAE | None = None, cvae_beta: float
         (a_loss, (awr, log_b, log_std)), g = jax.value_and_grad(actor_loss_fn, has_aux=True)(actor.params)
         actor = actor.apply_gradients(grads=g)
 
-        q_target = optax.incremental_update(q_state.params, state["q_target"], cfg.polyak)
-        new = {**state, "q": q_state, "q_target": q_target, "v": v_state, "actor": actor, "key": key,
-               "step": state["step"] + 1}
+        q_target = optax.incremental_update(q_state.params, state.q_target, cfg.polyak)
+        new = state.replace(q=q_state, q_target=q_target, v=v_state, actor=actor, key=key, step=state.step + 1)
         metrics = {"v_loss": v_loss, "q_loss": q_loss, "actor_loss": a_loss, "awr_loss": awr,
                    "prior_log_lik": log_b, "v_mean": v.mean(), "actor_std": jnp.exp(log_std).mean(),
                    **batch_diagnostics(q_t, v, weights, src, n_src)}
@@ -219,17 +217,22 @@ def batch_diagnostics(q, v, weights, src: dict, n_src: int) -> dict:
             "awr_weight_p10": qs[0], "awr_weight_p50": qs[1], "awr_weight_p90": qs[2]}
 
 
-def prior_params(state: dict, use_prior: bool):
+def prior_params(state, use_prior: bool):
     """The CVAE parameters the update regularises towards (None without a prior)."""
     if not use_prior:
         return None
-    if "prior" not in state:
+    if state.prior is None:
         raise ValueError("the update has a target-behaviour prior (cvae_model, lambda > 0) but the state has "
                          "no 'prior' parameters: pass prior=cvae_params to the init function")
-    return state["prior"]
+    return state.prior
+
+
+def actor_action(actor: TrainState, obs):
+    """The deterministic action tanh(mu(s)) of an actor, used for evaluation."""
+    mean, _ = actor.apply_fn(actor.params, obs)
+    return mean
 
 
 def policy_action(state, obs):
-    """The deterministic action tanh(mu(s)) used for evaluation."""
-    mean, _ = state["actor"].apply_fn(state["actor"].params, obs)
-    return mean
+    """The deterministic action tanh(mu(s)) of a learner state's actor."""
+    return actor_action(state.actor, obs)

@@ -5,8 +5,9 @@
   srpo  IQL plus SRPO's discriminator-shaped source rewards (``dmc.agents.srpo``)
   bosa  BOSA's supported value and policy optimisation (``dmc.agents.bosa``)
 
-Every update is ``update(state, src, tar) -> (state, metrics)`` and every state has "actor", "key"
-and "step", which is all ``dmc.train.train_offline`` and the evaluation need.
+Every update is ``update(state, src, tar) -> (state, metrics)`` and every state is a
+``dmc.agents.state.LearnerState`` (key, step, actor), which is all ``dmc.train.train_offline`` and
+the evaluation need.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import jax
 from dmc.agents.bosa import BOSAConfig, init_bosa, make_bosa_update
 from dmc.agents.iql import IQLConfig, init_iql, make_update
 from dmc.agents.srpo import SRPOConfig, init_srpo, make_srpo_update
+from dmc.agents.state import LearnerState
 from dmc.errors import DmcError
 
 LEARNERS = ("iql", "srpo", "bosa")
@@ -43,7 +45,7 @@ def learner_config(name: str, hidden: tuple[int, ...] = (256, 256), steps: int =
 
 def make_learner(name: str, key, obs_dim: int, action_dim: int, hidden: tuple[int, ...] = (256, 256),
                  steps: int = 1_000_000, cvae_lambda: float = 0.1, cvae_model=None, cvae_params=None,
-                 iql: dict | None = None, knobs: dict | None = None) -> tuple[dict, Callable]:
+                 iql: dict | None = None, knobs: dict | None = None) -> tuple[LearnerState, Callable]:
     """The initial state and the pure update of learner ``name``.
 
     ``cvae_lambda`` is Eq. 11's lambda for IQL/SRPO and lambda_pi for BOSA; ``steps`` sets IQL's

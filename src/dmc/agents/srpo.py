@@ -11,8 +11,8 @@ the source rewards
 (lambda 0.1; the paper's table also lists 0.3). D/(1-D) is the discriminator's density-ratio
 estimate zeta(s)/d(s); it is capped at ``max_ratio`` so that a saturated D cannot blow up a reward.
 Target rewards are left as they are (they come from the target domain). The update wraps IQL's, so
-it has the same signature and the one training loop runs it; the discriminator's state lives in
-the learner state under "disc".
+it has the same signature and the one training loop runs it; the discriminator's state is
+``SRPOState.disc``.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import optax
 from flax.training.train_state import TrainState
 
+from dmc.agents.state import IQLState, SRPOState, fields_of
 from dmc.agents.treatments import keep_top
 from dmc.nn import MLP
 
@@ -44,20 +45,21 @@ def srpo_bonus(d, cfg: SRPOConfig):
     return cfg.coef * jnp.minimum(ratio, cfg.max_ratio)
 
 
-def init_srpo(key, obs_dim: int, state: dict, cfg: SRPOConfig = SRPOConfig()) -> dict:
-    """IQL's state with the discriminator D(s) (one logit) added under "disc"."""
+def init_srpo(key, obs_dim: int, state: IQLState, cfg: SRPOConfig = SRPOConfig()) -> SRPOState:
+    """IQL's state with the discriminator D(s) (one logit) added."""
     net = MLP((*cfg.hidden, 1))
     params = net.init(key, jnp.zeros((1, obs_dim)))
-    return {**state, "disc": TrainState.create(apply_fn=net.apply, params=params, tx=optax.adam(cfg.lr))}
+    disc = TrainState.create(apply_fn=net.apply, params=params, tx=optax.adam(cfg.lr))
+    return SRPOState(**{**fields_of(state), "disc": disc})
 
 
 def make_srpo_update(iql_update: Callable, cfg: SRPOConfig = SRPOConfig()) -> Callable:
     """``update(state, src, tar)``: train D one step, shape the source rewards, then IQL's update."""
 
     def update(state, src, tar):
-        disc = state["disc"]
+        disc = state.disc
         obs = jnp.concatenate([src["obs"], tar["obs"]])
-        v = state["v"].apply_fn(state["v"].params, obs)
+        v = state.v.apply_fn(state.v.params, obs)
         labels = jax.lax.stop_gradient(keep_top(v, cfg.ratio))  # top rho N by V(s): real (1), rest fake (0)
 
         def loss_fn(p):
@@ -69,8 +71,7 @@ def make_srpo_update(iql_update: Callable, cfg: SRPOConfig = SRPOConfig()) -> Ca
         d_src = jax.nn.sigmoid(disc.apply_fn(disc.params, src["obs"])[:, 0])
         bonus = jax.lax.stop_gradient(srpo_bonus(d_src, cfg))
         src = {**src, "rew": src["rew"] + bonus}
-        inner = {k: x for k, x in state.items() if k != "disc"}
-        new, metrics = iql_update(inner, src, tar)
-        return {**new, "disc": disc}, {**metrics, "disc_loss": d_loss, "srpo_bonus": bonus.mean()}
+        new, metrics = iql_update(state, src, tar)  # IQL's update leaves the discriminator as it is
+        return new.replace(disc=disc), {**metrics, "disc_loss": d_loss, "srpo_bonus": bonus.mean()}
 
     return update

@@ -393,7 +393,7 @@ def _record(t: Task, a: Algo, p: RunProfile, data: dict, prep: dict, res: dict, 
     card = policy_card(record, t.source_domain, t.target_domain, p.eval_episodes, res["best_step"])
     if prep.get("obs_norm") is not None:  # the actor takes normalised observations: the card says how
         card["obs_norm"] = prep["obs_norm"].to_dict()
-    export_policy(out, res["state"]["actor"].params, card, best_params=res.get("best_actor"),
+    export_policy(out, res["state"].actor.params, card, best_params=res.get("best_actor"),
                   no_best_note=NO_SIMULATOR if isinstance(t, DataTask) else None)
     write_text_atomic(out / "result.json", json.dumps(record, indent=2))
     if publish is not None:

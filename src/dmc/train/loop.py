@@ -23,7 +23,8 @@ import numpy as np
 from flax import serialization
 
 from dmc import checkpoint
-from dmc.agents.iql import policy_action
+from dmc.agents.iql import actor_action
+from dmc.agents.state import LearnerState, upgrade_state_dict
 from dmc.agents.treatments import Treatment
 from dmc.data import Transitions
 from dmc.errors import DmcError
@@ -87,8 +88,8 @@ def make_chunk(update: Callable, treatment: Treatment, cfg: TrainConfig, length:
 
     def body(carry, _):
         state, src_all, tar_all = carry
-        key, k_src, k_tar = jax.random.split(state["key"], 3)
-        state = {**state, "key": key}
+        key, k_src, k_tar = jax.random.split(state.key, 3)
+        state = state.replace(key=key)
         src = treatment.apply(sample(k_src, src_all, cfg.batch_source, n_real, cfg.synthetic_fraction))
         tar = sample(k_tar, tar_all, cfg.batch_target)
         state, metrics = update(state, src, tar)
@@ -126,9 +127,9 @@ def _load(path: Path, template, vmapped: bool):
     blob = checkpoint.read(path, TRAIN_FORMAT, "training checkpoint", legacy=lambda r: "state" in r and "curve" in r)
     try:
         curves = json.loads(blob["curve"])
-        state = serialization.from_state_dict(template, blob["state"])
+        state = serialization.from_state_dict(template, upgrade_state_dict(template, blob["state"]))
         n = len(curves) if vmapped else 1
-        actor_template = jax.tree.map(lambda x: x[0], state["actor"].params) if vmapped else state["actor"].params
+        actor_template = jax.tree.map(lambda x: x[0], state.actor.params) if vmapped else state.actor.params
         best: list[dict | None] = [None] * n
         for key, b in (blob.get("best") or {}).items():
             best[int(key)] = {"step": int(b["step"]), "normalized": float(b["normalized"]),
@@ -140,7 +141,7 @@ def _load(path: Path, template, vmapped: bool):
     return state, (curves if vmapped else [curves]), best
 
 
-def stack_states(states: list[dict]) -> dict:
+def stack_states(states: list[LearnerState]) -> LearnerState:
     """The seeds' states as one pytree with a leading seed axis on every leaf. The first state's
     structure is used: each seed's TrainStates hold their own (equal) optimiser closures, which
     tree_map would reject as different static data."""
@@ -185,7 +186,7 @@ def probe_mse(probe: tuple[np.ndarray, np.ndarray], act: Callable) -> float:
 
 
 def train_offline(
-    state: dict,
+    state: LearnerState,
     update: Callable,
     source: Transitions,
     source_scores: np.ndarray,
@@ -223,7 +224,7 @@ def train_offline(
 
 
 def train_offline_seeds(
-    states: list[dict],
+    states: list[LearnerState],
     update: Callable,
     sources: list[Transitions],
     source_scores: list[np.ndarray],
@@ -280,10 +281,10 @@ def train_offline_seeds(
     else:
         src_all, tar_all = device_arrays(sources[0], source_scores[0], n_real), device_arrays(targets[0])
         run = make_chunk(update, treatment, cfg, cfg.eval_every, n_real=n_real)
-    act = jax.jit(lambda s, o: policy_action(s, o))
+    act = jax.jit(actor_action)
     probes = [action_probe(targets[i]) for i in range(n)]
     src_probe = action_probe(sources[0], n_real)
-    done = int(np.max(state["step"]))
+    done = int(np.max(state.step))
     bar = tqdm(total=cfg.steps, initial=done, disable=quiet, desc="train" if n == 1 else f"train x{n} seeds",
                unit="step")
     t0 = time.time()
@@ -292,7 +293,7 @@ def train_offline_seeds(
         done += cfg.eval_every
         rows = []
         for i in range(n):
-            s_i = {"actor": jax.tree.map(lambda x: x[i], state["actor"])} if vmapped else state
+            s_i = jax.tree.map(lambda x: x[i], state.actor) if vmapped else state.actor  # seed i's actor
             m_i = {k: float(v[i] if vmapped else v) for k, v in metrics.items()}
             norm = (obs_norms[i] if obs_norms else None) or (lambda o: o)  # env observations -> the data's scale
             ev = {} if eval_domain is None else evaluate_policy(eval_domain, lambda o: act(s_i, norm(o)),
@@ -306,7 +307,7 @@ def train_offline_seeds(
             curves[i].append(rows[-1])
             if eval_domain is not None and ev["normalized"] > best_score[i]:  # ties keep the earlier actor
                 best_score[i] = ev["normalized"]
-                best[i] = {"step": done, "normalized": ev["normalized"], "actor": jax.device_get(s_i["actor"].params)}
+                best[i] = {"step": done, "normalized": ev["normalized"], "actor": jax.device_get(s_i.params)}
         _save(ckpt, state, curves, vmapped, best)
         for i, row in enumerate(rows):
             if on_evals is not None:
