@@ -25,7 +25,6 @@ BINS = ((0, 30), (30, 50), (50, 100), (100, 1000))
 def load_actor(run: Path, action_dim: int):
     import jax
     import jax.numpy as jnp
-    from flax import serialization
 
     from dmc.agents.networks import GaussianActor
 
@@ -33,7 +32,11 @@ def load_actor(run: Path, action_dim: int):
     rec = run / "result.json"
     if rec.exists():
         hidden = tuple(json.loads(rec.read_text())["budgets"].get("hidden", hidden))
-    blob = serialization.msgpack_restore((run / "checkpoint.msgpack").read_bytes())
+    from dmc import checkpoint
+    from dmc.train.loop import TRAIN_FORMAT
+
+    blob = checkpoint.read(run / "checkpoint.msgpack", TRAIN_FORMAT, "training checkpoint",
+                           legacy=lambda r: "state" in r)  # an older dmc's bare checkpoint reads too
     params = blob["state"]["actor"]["params"]
     net = GaussianActor(action_dim, hidden)
     f = jax.jit(lambda o: net.apply(params, o)[0])
