@@ -102,16 +102,18 @@ def pick_checkpoints(curve: list[dict], medium_band=(1 / 3, 1 / 2), replay_count
     if not curve:
         raise DmcError("the SAC run has no evaluations yet")
     best = max(curve, key=lambda r: r["return_mean"])
-    target = 0.4 * best["return_mean"] if medium_return is None else min(medium_return, best["return_mean"])
+    if medium_return is None:
+        rule, target = "40% of the expert", 0.4 * best["return_mean"]
+        lo, hi = medium_band[0] * best["return_mean"], medium_band[1] * best["return_mean"]
+    else:
+        rule, target = f"D4RL's medium level {medium_return:g}", min(medium_return, best["return_mean"])
+        lo, hi = 0.85 * medium_return, 1.15 * medium_return
     before = [r for r in curve if r["step"] <= best["step"]]
     medium = min(before, key=lambda r: abs(r["return_mean"] - target))
     seq = [r for r in curve if r["step"] <= medium["step"]]
     idx = np.unique(np.linspace(0, len(seq) - 1, min(replay_count, len(seq))).round().astype(int))
-    lo, hi = (0.85 * medium_return, 1.15 * medium_return) if medium_return is not None else \
-        (medium_band[0] * best["return_mean"], medium_band[1] * best["return_mean"])
     return {"expert": best, "medium": medium, "replay": [seq[i] for i in idx], "medium_target": target,
-            "medium_rule": "40% of the expert" if medium_return is None else f"D4RL's medium level {medium_return:g}",
-            "medium_in_band": bool(lo <= medium["return_mean"] <= hi)}
+            "medium_rule": rule, "medium_in_band": bool(lo <= medium["return_mean"] <= hi)}
 
 
 def export_policies(run_dir: "str | Path", domain: str, dest: "str | Path | None" = None,
