@@ -15,8 +15,10 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# the published target files where ../shared has them (the paper's own target data), else a made target
+DEMO_TARGETS ?= $(wildcard ../shared/data/otdf)
 demo: $(STAMP)
-	$(BIN)/dmc demo
+	$(BIN)/dmc demo $(if $(DEMO_TARGETS),--target-dir $(DEMO_TARGETS))
 
 test: $(STAMP)
 	$(BIN)/python -m pytest tests

@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -50,3 +51,15 @@ def test_demo_runs_both_algorithms_and_draws_the_curves(tmp_path, capsys):
     assert [r["algo"] for r in out["records"]] == ["iql"]
     assert np.isfinite(out["records"][0]["normalized_score"]["last"])
     assert out["figure"].endswith(".png") and (tmp_path / "demo" / "hopper-gravity-m-m-curves.png").stat().st_size > 1000
+
+
+def test_demo_takes_the_published_target_from_target_dir(tmp_path, capsys, otdf):
+    args = ["demo", "--out", str(tmp_path / "demo"), "--algos", "iql-target", "--target-dir", str(otdf)]
+    for kv in ("source_size=2000", "iql_steps=200", "eval_every=100", "eval_episodes=1", "hidden=32,32"):
+        args += ["--set", kv]
+    assert main(args + ["--json"]) == 0
+    rec = json.loads(capsys.readouterr().out)["records"][0]
+    assert Path(rec["target_file"]) == otdf / "hopper_gravity_0.5_medium.hdf5"
+    assert main(args) == 0  # the table names the target data it used
+    out = capsys.readouterr().out
+    assert "target data hopper_gravity_0.5_medium.hdf5" in out and "iql-target" in out

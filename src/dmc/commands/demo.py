@@ -20,6 +20,9 @@ def register(sub) -> None:
                    help="comma-separated; iql-target (IQL on the target data alone) is the bar a cross-domain method must clear")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="runs/demo", help="folder for the demo's runs and figure")
+    p.add_argument("--target-dir", metavar="DIR", help="folder of the published OTDF target files (default "
+                   "$DMC_TARGET_DIR, else $DMC_HOME/targets/otdf; without the task's file there, a target made "
+                   "with the bundled behaviour policies)")
     p.add_argument("--set", action="append", metavar="FIELD=VALUE",
                    help="override a demo-profile field, e.g. --set iql_steps=2000 --set diffusion.train_steps=500")
     p.add_argument("--quiet", action="store_true")
@@ -34,17 +37,18 @@ def run(args) -> int:
 
     out = Path(args.out)
     profile = get_run_profile("demo", **parse_run_overrides(args.set))
-    records = [run_experiment(args.task, algo, profile, args.seed, runs_dir=out, quiet=args.quiet or args.json)
+    records = [run_experiment(args.task, algo, profile, args.seed, runs_dir=out, quiet=args.quiet or args.json,
+                              target_dir=args.target_dir)
                for algo in args.algos.split(",")]
     fig = learning_curves(records, out / f"{args.task}-curves.png", title=f"{args.task} (demo profile)")
     if args.json:
-        print_json({"records": [{k: r[k] for k in ("algo", "normalized_score", "stage_seconds")} for r in records],
+        print_json({"records": [{k: r[k] for k in ("algo", "normalized_score", "stage_seconds", "target_file")} for r in records],
                     "figure": str(fig)})
         return 0
-    print(f"\n{args.task}, demo profile, seed {args.seed}")
-    print(f"{'algo':<8} {'last':>7} {'best':>7} {'seconds':>8}")
+    print(f"\n{args.task}, demo profile, seed {args.seed}, target data {Path(records[0]['target_file']).name}")
+    print(f"{'algo':<12} {'last':>7} {'best':>7} {'seconds':>8}")
     for r in records:
         ns = r["normalized_score"]
-        print(f"{r['algo']:<8} {ns['last']:>7.1f} {ns['best']:>7.1f} {sum(r['stage_seconds'].values()):>8.0f}")
+        print(f"{r['algo']:<12} {ns['last']:>7.1f} {ns['best']:>7.1f} {sum(r['stage_seconds'].values()):>8.0f}")
     print(f"\nlearning curves: {fig}")
     return 0
