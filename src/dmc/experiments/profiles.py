@@ -180,9 +180,12 @@ def check_learner_knob(key: str, value, item: str | None = None) -> None:
 
 
 PROFILES = {
+    # demo: 15k learner steps. At 15k hopper-gravity-m-m shows the cpu benchmark's ordering at the last
+    # evaluation (IQL falls to ~1, DmC and iql-target stay ~22); at 6k all three sat at 11-23 (seed 0,
+    # published target). The three algorithms' training: 565 s on one AMD EPYC core (README, "make demo").
     "demo": RunProfile("demo", source_size=100_000, diffusion="demo",
                        diffusion_overrides={"train_steps": 2000, "num_samples": 20_000},
-                       iql_steps=6_000, eval_every=2_000, eval_episodes=5, cvae_steps=1_000, cvae_hidden=256,
+                       iql_steps=15_000, eval_every=3_000, eval_episodes=5, cvae_steps=1_000, cvae_hidden=256,
                        classifier_steps=2_000, contrastive_steps=1_000, ot_chunk=5_000, dynamics_ensemble=3,
                        dynamics_steps=1_000),
     # cpu: sized from per-step rates measured on the 2-core machines (BENCHMARKS.md) so that one DmC
