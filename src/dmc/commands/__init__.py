@@ -10,6 +10,13 @@ def print_json(obj) -> None:
     print(json.dumps(obj, indent=2, default=float))
 
 
+def add_target_dir(p, fallback: str = "") -> None:
+    """``--target-dir``, where a task's published OTDF target file is looked for (dmc.data.otdf);
+    ``fallback`` says what the command does without the file there."""
+    p.add_argument("--target-dir", metavar="DIR", help="folder of the published OTDF target files (default "
+                   f"$DMC_TARGET_DIR, else $DMC_HOME/targets/otdf{'; ' + fallback if fallback else ''})")
+
+
 def _int_at_least(minimum: int):
     def parse(text: str) -> int:
         try:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from dmc.commands import print_json
+from dmc.commands import add_target_dir, print_json
 
 
 def register(sub) -> None:
@@ -20,9 +20,7 @@ def register(sub) -> None:
                    help="comma-separated; iql-target (IQL on the target data alone) is the bar a cross-domain method must clear")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="runs/demo", help="folder for the demo's runs and figure")
-    p.add_argument("--target-dir", metavar="DIR", help="folder of the published OTDF target files (default "
-                   "$DMC_TARGET_DIR, else $DMC_HOME/targets/otdf; without the task's file there, a target made "
-                   "with the bundled behaviour policies)")
+    add_target_dir(p, "without the task's file there, a target made with the bundled behaviour policies")
     p.add_argument("--set", action="append", metavar="FIELD=VALUE",
                    help="override a demo-profile field, e.g. --set iql_steps=2000 --set diffusion.train_steps=500")
     p.add_argument("--quiet", action="store_true")

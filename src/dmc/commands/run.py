@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dmc.commands import non_negative_int, print_json
+from dmc.commands import add_target_dir, non_negative_int, print_json
 from dmc.errors import DmcError
 
 
@@ -23,8 +23,7 @@ def register(sub) -> None:
                    "(default: made with the bundled behaviour policies)")
     p.add_argument("--target", help="target dataset file (default: the task's published OTDF file, see "
                    "--target-dir; without it, made with the behaviour policies where they exist)")
-    p.add_argument("--target-dir", metavar="DIR", help="folder of the published OTDF target files (default "
-                   "$DMC_TARGET_DIR, else $DMC_HOME/targets/otdf; fill it with dmc data fetch otdf)")
+    add_target_dir(p, "fill it with dmc data fetch otdf")
     p.add_argument("--runs", default="runs", help="folder for run outputs (default runs/)")
     p.add_argument("--name", help="run folder name (default <task>-<algo>-<profile>-s<seed>)")
     p.add_argument("--set", action="append", metavar="FIELD=VALUE",

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dmc.commands import print_json
+from dmc.commands import add_target_dir, print_json
 
 
 def _csv(text: str | None):
@@ -26,8 +26,7 @@ def register(sub) -> None:
     p.add_argument("--retries", type=int, help="retries of a failed run (default 1)")
     p.add_argument("--out", help="sweep folder: runs/, results.jsonl, sweep.json (default sweeps/sweep)")
     p.add_argument("--publish", metavar="DIR", help="also write each finished record to DIR/<profile>/<name>.json")
-    p.add_argument("--target-dir", metavar="DIR", help="folder of the published OTDF target files, as for dmc run "
-                   "(default $DMC_TARGET_DIR, else $DMC_HOME/targets/otdf)")
+    add_target_dir(p)
     p.add_argument("--wandb", action="store_true", default=None, help="also log each run to W&B (offline by default)")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")

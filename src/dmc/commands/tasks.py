@@ -4,14 +4,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from dmc.commands import print_json
+from dmc.commands import add_target_dir, print_json
 
 
 def register(sub) -> None:
     p = sub.add_parser("tasks", help="list the 72 tasks, their source dataset and published target file, "
                        "and which are available here")
-    p.add_argument("--target-dir", metavar="DIR", help="folder of the published OTDF target files (default "
-                   "$DMC_TARGET_DIR, else $DMC_HOME/targets/otdf)")
+    add_target_dir(p)
     p.add_argument("--json", action="store_true", help="print a JSON list")
     p.set_defaults(func=run)
 
