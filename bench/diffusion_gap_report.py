@@ -8,7 +8,11 @@ source and both sample sets report
   the source's own standardisation and rho_min), and the share above the source's 90th-pct w;
 * the oracle gap in the target simulator (``dmc.gap.oracle.oracle_gap``): lower = closer to target;
 * the one-step error of s' in the source simulator and the reward error (|r − r_sim|): whether the
-  samples are physically plausible transitions of the data they were trained on.
+  samples are physically plausible transitions of the data they were trained on;
+* the action gap: ‖a − a_tar‖² to the action of the nearest target state, over all rows and over the
+  "target-like" rows (state within the target's own p90 nearest-neighbour distance): whether a set
+  carries the target's behaviour at the target's states or the source's (the mechanism in
+  docs/results-intro.md, "a target behaviour that passes 0.03 rad from termination").
 
     .venv/bin/python bench/diffusion_gap_report.py --source S.hdf5 --target T.hdf5 \\
         --domain hopper-gravity --profile cpu --json report.json
@@ -20,8 +24,11 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))  # fall_report's episode bins
 
 
 def rescore(source, synth, target, k, stats, rho_min):
@@ -39,6 +46,33 @@ def rescore(source, synth, target, k, stats, rho_min):
     return rho, 1.0 / (1.0 + np.maximum(rho - rho_min, 0.0))  # DmC's w on the source's scale
 
 
+def action_gap(data, target, s_mean, s_std, k: int = 5, exclude_self: bool = False) -> dict:
+    """What ``data`` does next to the target's states: for each target row, its ``k`` nearest rows
+    of ``data`` by state (standardised by the source's state statistics), their mean distance and
+    mean ‖a − a_tar‖², averaged over the target rows of each time-in-episode bin (fall_report's
+    BINS: the first 30 steps are where the unguided policies fall). With ``exclude_self`` (``data``
+    is the target) each row's own match is skipped, so those numbers are the same-behaviour floor."""
+    import faiss
+
+    from fall_report import BINS, episode_steps
+
+    z = lambda o: np.ascontiguousarray((o - s_mean) / s_std, np.float32)
+    index = faiss.IndexFlatL2(data.observations.shape[1])
+    index.add(z(data.observations))
+    d2, ids = index.search(z(target.observations), k + int(exclude_self))
+    d2, ids = d2[:, int(exclude_self):], ids[:, int(exclude_self):]
+    gap = ((data.actions[ids] - target.actions[:, None, :]) ** 2).sum(-1).mean(1)
+    dist = np.sqrt(np.maximum(d2, 0.0)).mean(1)
+    t = episode_steps(target)
+    out = {"k": k, "state_distance": float(dist.mean()), "action_gap": float(gap.mean())}
+    for lo, hi in BINS:
+        m = (t >= lo) & (t < hi)
+        if m.any():
+            out[f"action_gap_steps_{lo}_{hi}"] = float(gap[m].mean())
+            out[f"state_distance_steps_{lo}_{hi}"] = float(dist[m].mean())
+    return out
+
+
 def plausibility(data, domain, std, rows):
     """Median normalised one-step error of s' and median |reward error| in ``domain``'s simulator."""
     from dmc.domains import Simulator
@@ -50,6 +84,29 @@ def plausibility(data, domain, std, rows):
         sim.close()
     err = np.linalg.norm((nxt - data.next_observations[rows]) / std, axis=1)
     return float(np.median(err)), float(np.median(np.abs(rew - data.rewards[rows])))
+
+
+def print_report(report: dict) -> None:
+    """The report's tables in Markdown."""
+    from fall_report import BINS
+
+    print("| set | w mean | rho mean | share w ≥ src p90 | oracle gap (median) | oracle gap (mean) "
+          "| source 1-step err | reward err | terminals |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for name, r in report["sets"].items():
+        print(f"| {name} | {r['w_mean']:.3f} | {r['rho_mean']:.3f} | {r['share_w_above_source_p90']:.3f} "
+              f"| {r['oracle_gap_median']:.3f} | {r['oracle_gap_mean']:.3f} | {r['source_one_step_error_median']:.3f} "
+              f"| {r['reward_error_median']:.3f} | {r['terminal_rate']:.3f} |")
+    bins = [f"{lo}_{hi}" for lo, hi in BINS]
+    print(f"\nNext to the target's states ({report['target_reference']['k']} nearest rows of each set per target row): state "
+          "distance / ‖a − a_tar‖², by the target row's step in its episode")
+    print("| set | all steps | " + " | ".join(f"steps {b.replace('_', '–')}" for b in bins) + " |")
+    print("|---|---|" + "---|" * len(bins))
+    for name, r in [("target (own other rows: the floor)", report["target_reference"])] + [(n, r["near_target"]) for n, r in report["sets"].items()]:
+        cells = [f"{r[f'state_distance_steps_{b}']:.2f} / {r[f'action_gap_steps_{b}']:.3f}"
+                 if f"action_gap_steps_{b}" in r else "–" for b in bins]
+        print(f"| {name} | {r['state_distance']:.2f} / {r['action_gap']:.3f} | " + " | ".join(cells) + " |")
+    print(f"target action variance E‖a − ā‖² = {report['target_reference']['action_variance']:.3f}")
 
 
 def main(argv=None) -> int:
@@ -94,7 +151,9 @@ def main(argv=None) -> int:
     model = fit(source, scores, profile, seed=args.seed, checkpoint=args.checkpoint, quiet=args.quiet)
     t_fit = time.time() - t0
     w = profile.guidance if args.guidance is None else args.guidance
-    sets = {"source": (source, scores, res.rho)}
+    sets = {"source": (source, scores, res.rho),
+            "source top 10%": (source.select(np.flatnonzero(scores >= np.percentile(scores, 90))),
+                               scores[scores >= np.percentile(scores, 90)], res.rho[scores >= np.percentile(scores, 90)])}
     for name, g in (("guided", w), ("unguided", 0.0)):
         synth, _ = generate(model, scores, n=args.samples, guidance=g, seed=args.seed, quiet=args.quiet)
         rho, ws = rescore(source, synth, target, args.k, stats, rho_min)
@@ -104,8 +163,15 @@ def main(argv=None) -> int:
     std = np.where(std > 1e-8, std, 1.0)
     w90 = float(np.percentile(scores, 90))
     rng = np.random.default_rng(args.seed)
-    report = {"source": args.source, "target": args.target, "domain": d.name, "profile": profile.name,
-              "guidance": w, "samples": args.samples, "fit_seconds": round(t_fit, 1), "sets": {}}
+    s_mean, s_std = source_standardizer(source.observations)
+    target_ref = action_gap(target, target, s_mean, s_std, exclude_self=True)
+    target_ref["action_variance"] = float(((target.actions - target.actions.mean(0)) ** 2).sum(1).mean())
+    from dmc.paths import file_sha256
+
+    report = {"source": args.source, "target": args.target, "source_sha256": file_sha256(args.source),
+              "target_sha256": file_sha256(args.target), "domain": d.name, "profile": profile.name,
+              "guidance": w, "samples": args.samples, "fit_seconds": round(t_fit, 1),
+              "target_reference": target_ref, "sets": {}}
     for name, (data, ws, rho) in sets.items():
         rows = np.sort(rng.choice(len(data), min(args.eval, len(data)), replace=False))
         gap = oracle_gap(data.select(rows), d)
@@ -117,20 +183,15 @@ def main(argv=None) -> int:
             "oracle_gap_p90": float(np.nanpercentile(gap, 90)),
             "source_one_step_error_median": src_err, "reward_error_median": rew_err,
             "terminal_rate": float(data.terminals.mean()),
+            "near_target": action_gap(data, target, s_mean, s_std),
         }
-    print(f"{d.name}: {args.source} (n={len(source)}) vs {args.target} (n={len(target)}); profile {profile.name}, "
-          f"w={w:g}, fit {t_fit:.0f}s")
-    print("| set | w mean | rho mean | share w ≥ src p90 | oracle gap (median) | oracle gap (mean) "
-          "| source 1-step err | reward err | terminals |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    for name, r in report["sets"].items():
-        print(f"| {name} | {r['w_mean']:.3f} | {r['rho_mean']:.3f} | {r['share_w_above_source_p90']:.3f} "
-              f"| {r['oracle_gap_median']:.3f} | {r['oracle_gap_mean']:.3f} | {r['source_one_step_error_median']:.3f} "
-              f"| {r['reward_error_median']:.3f} | {r['terminal_rate']:.3f} |")
     if args.json:
         from dmc.paths import write_text_atomic
 
         write_text_atomic(args.json, json.dumps(report, indent=2))
+    print(f"{d.name}: {args.source} (n={len(source)}) vs {args.target} (n={len(target)}); profile {profile.name}, "
+          f"w={w:g}, fit {t_fit:.0f}s")
+    print_report(report)
     return 0
 
 
