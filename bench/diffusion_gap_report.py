@@ -9,10 +9,11 @@ source and both sample sets report
 * the oracle gap in the target simulator (``dmc.gap.oracle.oracle_gap``): lower = closer to target;
 * the one-step error of s' in the source simulator and the reward error (|r − r_sim|): whether the
   samples are physically plausible transitions of the data they were trained on;
-* the action gap: ‖a − a_tar‖² to the action of the nearest target state, over all rows and over the
-  "target-like" rows (state within the target's own p90 nearest-neighbour distance): whether a set
-  carries the target's behaviour at the target's states or the source's (the mechanism in
-  docs/results-intro.md, "a target behaviour that passes 0.03 rad from termination").
+* what each set does next to the target's states (``action_gap``): for each target row its 5
+  nearest rows of the set by state, their distance and ‖a − a_tar‖², by the target row's step in
+  its episode, with the target's own other rows as the floor: whether a set carries the target's
+  behaviour at the target's states or the source's (the mechanism in docs/results-intro.md, "a
+  target behaviour that passes 0.03 rad from termination").
 
     .venv/bin/python bench/diffusion_gap_report.py --source S.hdf5 --target T.hdf5 \\
         --domain hopper-gravity --profile cpu --json report.json
@@ -136,6 +137,7 @@ def main(argv=None) -> int:
     from dmc.gap import knn_scores  # imported late: dmc.gap is a separate stage
     from dmc.gap.knn import source_standardizer
     from dmc.gap.oracle import oracle_gap
+    from dmc.paths import file_sha256, write_text_atomic
 
     d = get_domain(args.domain)
     source, target = load(args.source, domain=d), load(args.target, domain=d)
@@ -151,9 +153,9 @@ def main(argv=None) -> int:
     model = fit(source, scores, profile, seed=args.seed, checkpoint=args.checkpoint, quiet=args.quiet)
     t_fit = time.time() - t0
     w = profile.guidance if args.guidance is None else args.guidance
-    sets = {"source": (source, scores, res.rho),
-            "source top 10%": (source.select(np.flatnonzero(scores >= np.percentile(scores, 90))),
-                               scores[scores >= np.percentile(scores, 90)], res.rho[scores >= np.percentile(scores, 90)])}
+    w90 = float(np.percentile(scores, 90))
+    top = np.flatnonzero(scores >= w90)  # the band guidance asks for (y is the 90th–100th percentile)
+    sets = {"source": (source, scores, res.rho), "source top 10%": (source.select(top), scores[top], res.rho[top])}
     for name, g in (("guided", w), ("unguided", 0.0)):
         synth, _ = generate(model, scores, n=args.samples, guidance=g, seed=args.seed, quiet=args.quiet)
         rho, ws = rescore(source, synth, target, args.k, stats, rho_min)
@@ -161,13 +163,10 @@ def main(argv=None) -> int:
 
     std = source.next_observations.std(0)
     std = np.where(std > 1e-8, std, 1.0)
-    w90 = float(np.percentile(scores, 90))
     rng = np.random.default_rng(args.seed)
     s_mean, s_std = source_standardizer(source.observations)
     target_ref = action_gap(target, target, s_mean, s_std, exclude_self=True)
     target_ref["action_variance"] = float(((target.actions - target.actions.mean(0)) ** 2).sum(1).mean())
-    from dmc.paths import file_sha256
-
     report = {"source": args.source, "target": args.target, "source_sha256": file_sha256(args.source),
               "target_sha256": file_sha256(args.target), "domain": d.name, "profile": profile.name,
               "guidance": w, "samples": args.samples, "fit_seconds": round(t_fit, 1),
@@ -186,8 +185,6 @@ def main(argv=None) -> int:
             "near_target": action_gap(data, target, s_mean, s_std),
         }
     if args.json:
-        from dmc.paths import write_text_atomic
-
         write_text_atomic(args.json, json.dumps(report, indent=2))
     print(f"{d.name}: {args.source} (n={len(source)}) vs {args.target} (n={len(target)}); profile {profile.name}, "
           f"w={w:g}, fit {t_fit:.0f}s")

@@ -8,9 +8,9 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 
-from dmc.data.transitions import Transitions  # noqa: E402
+import diffusion_gap_report  # noqa: E402
 
-diffusion_gap_report = pytest.importorskip("diffusion_gap_report")
+from dmc.data.transitions import Transitions  # noqa: E402
 
 
 def _episodes(obs, act, length):
