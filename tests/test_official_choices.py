@@ -11,7 +11,7 @@ import pytest
 
 from dmc.agents import CVAE, IQLConfig, Treatment, init_iql, make_update, td_loss
 from dmc.agents.cvae import dataset_log_prob
-from dmc.agents.iql import bc_loss, policy_sample
+from dmc.agents.iql import awr_mean, bc_loss, policy_sample
 from dmc.errors import DmcError
 from dmc.experiments import get_run_profile, run
 from dmc.experiments.pipeline import treatment_for
@@ -141,7 +141,8 @@ def test_every_switch_changes_the_update():
         return jax.tree.leaves(new.actor.params), jax.tree.leaves(new.q.params), metrics
 
     base_a, base_q, base_m = actor_after()
-    for fields in ({"actor_loss": "gaussian"}, {"prior": "elbo"}, {"prior_states": "target"}):
+    for fields in ({"actor_loss": "gaussian"}, {"prior": "elbo"}, {"prior_states": "target"},
+                   {"actor_source_weight": 0.0}):
         a, _, _ = actor_after(**fields)
         assert any(not np.allclose(x, y) for x, y in zip(a, base_a)), fields
     # Adam's first step is about lr * sign(g), so a change of the prior's latent count shows in its value
@@ -149,6 +150,20 @@ def test_every_switch_changes_the_update():
     assert float(m["prior_log_lik"]) < float(base_m["prior_log_lik"])  # a logsumexp over fewer latents
     _, _, m = actor_after(td_norm="joint")
     assert not np.isclose(float(m["q_loss"]), float(base_m["q_loss"]))
+
+
+def test_actor_source_weight_scales_the_source_rows_of_the_awr_loss():
+    """1 is the plain batch mean (Eq. 11); 0 leaves the target rows' mean; between, a weighted mean."""
+    x = jnp.asarray([4.0, 8.0, 1.0, 2.0, 3.0])  # 2 source rows, then 3 target rows
+    assert np.isclose(float(awr_mean(x, 2, 1.0)), 18.0 / 5)
+    assert np.isclose(float(awr_mean(x, 2, 0.0)), 2.0)
+    assert np.isclose(float(awr_mean(x, 2, 0.5)), (0.5 * 12.0 + 6.0) / 4.0)
+    with pytest.raises(ValueError, match="actor_source_weight"):
+        IQLConfig(actor_source_weight=-0.5)
+    with pytest.raises(DmcError, match="learner.actor_source_weight: expected a weight >= 0"):
+        get_run_profile("cpu", **parse_run_overrides(["learner.actor_source_weight=-1"], base="cpu"))
+    p = get_run_profile("cpu", **parse_run_overrides(["learner.actor_source_weight=0"], base="cpu"))
+    assert p.name.startswith("cpu+") and p.learner_knobs() == {"actor_source_weight": 0.0}
 
 
 TINY = dict(iql_steps=100, eval_every=100, eval_episodes=1, cvae_steps=50, cvae_hidden=32, hidden=(32, 32),

@@ -16,6 +16,8 @@ of ``IQLConfig`` so the other reading stays reachable (docs/fidelity.md):
               reparameterised policy sample a~ (official ``dataset_prob``) | "elbo": one-sample ELBO at tanh(mu)
   td_norm     "split": Eq. 10's two expectations, each a batch mean | "joint": one mean over kept source ∪ target (official)
   prior_states "all": the prior on source ∪ target states (Eq. 11, official) | "target": on target states only
+  actor_source_weight  1: source rows count as target rows in the AWR loss (Eq. 11) | 0: the actor learns from
+              target rows only (a diagnosis switch, ``--set learner.actor_source_weight=0``)
 Which rows reach V, Q and pi (the filtered source rows dropped, or only zero-weighted in Q) is the
 source-sample treatment's ``drop_filtered`` (``dmc.agents.treatments``).
 """
@@ -54,6 +56,10 @@ class IQLConfig:
     # the states the prior is averaged over: "all" = source ∪ target (Eq. 11 and the official code) |
     # "target": the target rows only, where the CVAE was trained (not in the paper; a diagnosis switch)
     prior_states: str = "all"
+    # the source rows' weight in the actor's AWR loss, relative to the target rows' 1 (not in the paper;
+    # a diagnosis switch): 1 = Eq. 11 as written, 0 = the actor learns from the target rows only while
+    # the source still shapes Q and V. It says whether the source hurts through the critic or the actor.
+    actor_source_weight: float = 1.0
 
     def __post_init__(self):
         for name, allowed in (("actor_loss", ACTOR_LOSSES), ("prior", PRIORS), ("td_norm", TD_NORMS),
@@ -62,6 +68,8 @@ class IQLConfig:
                 raise ValueError(f"IQLConfig.{name}: expected one of {', '.join(allowed)}, got {getattr(self, name)!r}")
         if self.prior_samples < 1:
             raise ValueError(f"IQLConfig.prior_samples: expected >= 1, got {self.prior_samples}")
+        if not self.actor_source_weight >= 0:
+            raise ValueError(f"IQLConfig.actor_source_weight: expected a value >= 0, got {self.actor_source_weight}")
 
 
 ACTOR_LOSSES = ("mse", "gaussian")
@@ -124,6 +132,15 @@ def bc_loss(mean, log_std, act, form: str):
     return -gaussian_log_prob(mean, log_std, act)
 
 
+def awr_mean(per_row, n_src: int, source_weight: float = 1.0):
+    """The AWR loss over source ∪ target rows (source first), the source rows weighted by
+    ``source_weight``: the plain batch mean at 1, the target rows' mean alone at 0."""
+    if source_weight == 1.0:
+        return per_row.mean()
+    m = jnp.concatenate([jnp.full(n_src, source_weight, per_row.dtype), jnp.ones(per_row.shape[0] - n_src, per_row.dtype)])
+    return (m * per_row).sum() / m.sum()
+
+
 def policy_sample(mean, log_std, key):
     """a~ = tanh(atanh(mean) + sigma eps), the reparameterised tanh-Gaussian sample the official prior
     is evaluated at (its ``policy(state)`` rsample)."""
@@ -181,7 +198,7 @@ def make_update(cfg: IQLConfig, cvae_model: CVAE | None = None, cvae_beta: float
 
         def actor_loss_fn(p):
             mean, log_std = actor.apply_fn(p, cat["obs"])
-            awr = (weights * bc_loss(mean, log_std, cat["act"], cfg.actor_loss)).mean()
+            awr = awr_mean(weights * bc_loss(mean, log_std, cat["act"], cfg.actor_loss), n_src, cfg.actor_source_weight)
             if not use_prior:
                 return awr, (awr, jnp.zeros(()), log_std)
             log_b = prior_log_lik(cfg, cvae_model, cvae_params, cat["obs"], mean, log_std, k_prior, cvae_beta)

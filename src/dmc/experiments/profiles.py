@@ -175,6 +175,8 @@ def check_learner_knob(key: str, value, item: str | None = None) -> None:
             raise DmcError(f"learner.{key}: expected an integer >= 1, got {value!r}")
         if key in ("lr", "beta", "polyak") and not value > 0:
             raise DmcError(f"learner.{key}: expected a value > 0, got {value!r}")
+        if key == "actor_source_weight" and not value >= 0:
+            raise DmcError(f"learner.{key}: expected a weight >= 0, got {value!r}")
         if key in ("expectile", "gamma") and not 0 < value < 1:
             raise DmcError(f"learner.{key}: expected a value in (0, 1), got {value!r}")
 
