@@ -61,3 +61,32 @@ def test_action_gap_bins_follow_the_target_rows_step_in_its_episode():
     assert out["action_gap_steps_0_30"] == pytest.approx(0.0, abs=1e-6)
     assert out["action_gap_steps_30_50"] == pytest.approx(0.0, abs=1e-6)
     assert out["action_gap_steps_50_100"] == pytest.approx(1.0, rel=1e-5)
+
+
+def test_d4rl_stats_compare_reads_in_d4rl_std_units():
+    import d4rl_stats_report as r
+
+    mean, std = (np.asarray(v) for v in r.D4RL_MEDIUM["hopper"])
+    rng = np.random.default_rng(0)
+    obs = mean + std * rng.standard_normal((20000, 11))
+    out = r.compare(obs, "hopper")
+    assert out["max_abs_z"] < 0.05 and 0.97 < out["std_ratio_range"][0] <= out["std_ratio_range"][1] < 1.03
+    moved = obs.copy()
+    moved[:, 1] += 2 * std[1]  # the torso angle two D4RL stds up, its spread halved about that
+    moved[:, 3] = mean[3] + 0.5 * (moved[:, 3] - mean[3])
+    out = r.compare(moved, "hopper")
+    assert out["z_mean"][1] == pytest.approx(2.0, abs=0.05)
+    assert out["std_ratio"][3] == pytest.approx(0.5, abs=0.02)
+    with pytest.raises(ValueError, match="17 wide"):
+        r.compare(obs, "walker2d")
+    with pytest.raises(ValueError, match="--env"):
+        r.compare(obs, "ant")
+
+
+def test_d4rl_stats_episodes_counts_ends_and_returns():
+    import d4rl_stats_report as r
+
+    data = _episodes(np.zeros((10, 2)), np.zeros((10, 1)), 5).replace(rewards=np.arange(10, dtype=np.float32))
+    out = r.episodes(data)
+    assert out["episodes"] == 2 and out["mean_length"] == 5
+    assert out["return_mean"] == pytest.approx((10 + 35) / 2)
