@@ -93,7 +93,8 @@ def main(argv=None) -> int:
     for s in report["sets"]:
         print(f"{s['role']:<7} {s['file'].rsplit('/', 1)[-1]:<48} |z| mean {s['mean_abs_z']:.2f} max {s['max_abs_z']:.2f}"
               f"  std ratio {s['std_ratio_range'][0]:.2f}..{s['std_ratio_range'][1]:.2f}"
-              f"  episodes {s['episodes']} mean length {s['mean_length']:.0f} return {s['return_mean']:.0f}")
+              + (f"  episodes {s['episodes']} mean length {s['mean_length']:.0f} return {s['return_mean']:.0f}"
+                 if s["episodes"] else "  no episode ends"))
         print("        z per dim:", " ".join(f"{v:+.2f}" for v in s["z_mean"]))
         print("        std ratio:", " ".join(f"{v:.2f}" for v in s["std_ratio"]))
         if "mean_distance_to_d4rl" in s:
