@@ -49,22 +49,23 @@ def compare(observations: np.ndarray, env: str) -> dict:
     obs = np.asarray(observations, np.float64)
     if obs.shape[1] != len(ref_mean):
         raise ValueError(f"observations are {obs.shape[1]} wide; D4RL's {env} states are {len(ref_mean)} wide")
-    z = (obs.mean(0) - ref_mean) / ref_std
-    ratio = obs.std(0) / ref_std
-    return {"mean": obs.mean(0).round(4).tolist(), "std": obs.std(0).round(4).tolist(),
+    mean, std = obs.mean(0), obs.std(0)
+    z = (mean - ref_mean) / ref_std
+    ratio = std / ref_std
+    return {"mean": mean.round(4).tolist(), "std": std.round(4).tolist(),
             "z_mean": z.round(3).tolist(), "std_ratio": ratio.round(3).tolist(),
             "max_abs_z": float(np.abs(z).max()), "mean_abs_z": float(np.abs(z).mean()),
             "std_ratio_range": [float(ratio.min()), float(ratio.max())]}
 
 
 def episodes(data) -> dict:
-    ends = np.flatnonzero(np.asarray(data.terminals, bool) | np.asarray(data.timeouts, bool))
-    lengths = np.diff(np.concatenate([[-1], ends]))
-    returns = np.add.reduceat(np.asarray(data.rewards, np.float64), np.concatenate([[0], ends[:-1] + 1])) if len(ends) else []
-    return {"rows": int(len(data.rewards)), "episodes": int(len(ends)), "terminals": int(np.sum(data.terminals)),
-            "mean_length": float(np.mean(lengths)) if len(ends) else None,
-            "return_mean": float(np.mean(returns)) if len(ends) else None,
-            "return_std": float(np.std(returns)) if len(ends) else None}
+    """The episode structure from ``dmc.data.info.summarize`` (complete episodes only, as everywhere)."""
+    from dmc.data.info import summarize
+
+    info = summarize(data)
+    return {"rows": info["n"], "episodes": info["episodes"], "terminals": info["terminals"],
+            "mean_length": info["episode_length"]["mean"], "return_mean": info["returns"]["mean"],
+            "return_std": info["returns"]["std"]}
 
 
 def main(argv=None) -> int:
@@ -93,8 +94,7 @@ def main(argv=None) -> int:
     for s in report["sets"]:
         print(f"{s['role']:<7} {s['file'].rsplit('/', 1)[-1]:<48} |z| mean {s['mean_abs_z']:.2f} max {s['max_abs_z']:.2f}"
               f"  std ratio {s['std_ratio_range'][0]:.2f}..{s['std_ratio_range'][1]:.2f}"
-              + (f"  episodes {s['episodes']} mean length {s['mean_length']:.0f} return {s['return_mean']:.0f}"
-                 if s["episodes"] else "  no episode ends"))
+              f"  episodes {s['episodes']} mean length {s['mean_length']:.0f} return {s['return_mean']:.0f}")
         print("        z per dim:", " ".join(f"{v:+.2f}" for v in s["z_mean"]))
         print("        std ratio:", " ".join(f"{v:.2f}" for v in s["std_ratio"]))
         if "mean_distance_to_d4rl" in s:
