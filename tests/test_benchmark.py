@@ -161,3 +161,37 @@ def test_a_kept_run_restores_on_a_machine_that_lost_the_run_folder(sac_run, tmp_
     card = json.loads((export_policies(fresh, "hopper-source", dest=tmp_path / "w") / "card.json").read_text())
     assert card["training_steps"] == 2000
     assert all(ck["step"] != 1200 for ck in card["checkpoints"].values())  # its snapshot was not kept
+
+
+def test_repick_medium_takes_d4rls_level_among_kept_checkpoints_and_bumps_the_revision(tmp_path):
+    """The re-pick copies the chosen checkpoint's weights into medium, keeps the old pick on the card,
+    and a revision > 1 renames the cache file of every dataset rolled out with those policies."""
+    from safetensors.numpy import load_file, save_file
+
+    from dmc.benchmark.policies import repick_medium
+
+    rows = {"replay_00": (1000, 300.0), "replay_01": (2000, 2900.0), "replay_02": (3000, 1300.0),
+            "medium": (3000, 1300.0), "expert": (4000, 3300.0)}
+    for i, name in enumerate(rows):
+        save_file({"Dense_0.kernel": np.full((2, 2), float(i), np.float32)}, str(tmp_path / f"{name}.safetensors"))
+    card = {"domain": "walker2d-source", "medium_rule": "40% of the expert",
+            "checkpoints": {n: {"step": s, "return_mean": r, "return_std": 1.0} for n, (s, r) in rows.items()}}
+    (tmp_path / "card.json").write_text(json.dumps(card))
+    out = repick_medium("walker2d-source", 3000.0, dest=tmp_path)
+    assert out["checkpoints"]["medium"]["step"] == 2000 and out["revision"] == 2 and out["medium_in_band"]
+    assert out["medium_before"] == {"step": 3000, "return_mean": 1300.0, "return_std": 1.0, "rule": "40% of the expert"}
+    assert load_file(str(tmp_path / "medium.safetensors"))["Dense_0.kernel"][0, 0] == 1.0  # replay_01's weights
+    assert json.loads((tmp_path / "card.json").read_text())["revision"] == 2
+    assert repick_medium("walker2d-source", 3000.0, dest=tmp_path)["revision"] == 3
+
+
+def test_a_repicked_domain_gets_new_cache_names_and_the_others_keep_theirs(tmp_path, monkeypatch):
+    from dmc.benchmark.make import default_path
+    from dmc.benchmark.policies import policy_revision
+
+    monkeypatch.setenv("DMC_HOME", str(tmp_path))
+    assert policy_revision("walker2d-source") >= 2 and policy_revision("hopper-source") == 1
+    rev = policy_revision("walker2d-source")
+    assert default_path("walker2d-source", "medium", 0, None, None).name == f"walker2d-source-medium-n1000000-s0-v3-r{rev}.hdf5"
+    assert default_path("walker2d-source", "random", 0, None, None).name == "walker2d-source-random-n1000000-s0-v3.hdf5"
+    assert default_path("hopper-source", "medium", 0, None, None).name == "hopper-source-medium-n1000000-s0-v3.hdf5"

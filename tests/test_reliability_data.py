@@ -177,8 +177,9 @@ def test_default_cache_name_is_versioned_so_old_made_files_are_not_reused(tmp_pa
     from dmc.benchmark.make import default_path
 
     monkeypatch.setenv("DMC_HOME", str(tmp_path))
-    name = default_path("walker2d-source", "medium", 0, None, None).name
-    assert name != "walker2d-source-medium-n1000000-s0.hdf5" and name.endswith("-v3.hdf5")
+    name = default_path("hopper-source", "medium", 0, None, None).name
+    assert name != "hopper-source-medium-n1000000-s0.hdf5" and name.endswith("-v3.hdf5")
+
 
 
 # -- (9) a file that declares more rows than memory can hold is refused before reading --------------

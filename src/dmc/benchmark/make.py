@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from dmc import __version__
-from dmc.benchmark.policies import WEIGHTS, load_policy, replay_sequence
+from dmc.benchmark.policies import WEIGHTS, load_policy, policy_revision, replay_sequence
 from dmc.benchmark.rollout import random_policy, rollout
 from dmc.data import concatenate, summarize, write_hdf5, write_npz
 from dmc.domains import get_domain
@@ -44,7 +44,9 @@ def default_path(domain: str, quality: str, seed: int, size: int | None, episode
     """Cache path of a made dataset; the amount is resolved first so the CLI and pipeline agree."""
     size, episodes = resolve_amount(domain, quality, size, episodes)
     amount = f"n{size}" if size is not None else f"ep{episodes}"
-    return dmc_home() / "datasets" / f"{domain}-{quality}-{amount}-s{seed}-{DATASET_VERSION}.hdf5"
+    rev = policy_revision(domain)
+    weights = f"-r{rev}" if rev > 1 and policies_needed(domain, quality) else ""  # re-picked bundled policies
+    return dmc_home() / "datasets" / f"{domain}-{quality}-{amount}-s{seed}-{DATASET_VERSION}{weights}.hdf5"
 
 
 def out_format(out: "str | Path") -> str:
@@ -152,6 +154,8 @@ def make_dataset(domain: str, quality: str, size: int | None = None, episodes: i
     data, policies = collect(d.name, q, size, episodes, seed)
     meta = {"policy": ",".join(policies), "domain": d.name, "quality": q, "seed": seed,
             "dmc_version": __version__, "dataset_version": DATASET_VERSION}
+    if policy_revision(d.name) > 1 and policies_needed(d.name, q):
+        meta["policy_revision"] = policy_revision(d.name)
     if fmt == "npz":
         write_npz(data, path, metadata=meta)
     else:

@@ -88,8 +88,11 @@ def read_card(domain: str) -> dict:
 
 # D4RL's medium level per robot (return of its early-stopped SAC medium policy): where a robot's
 # expert is not D4RL's, 40% of our expert lands far from D4RL's medium (Ant: 1,600 against 3,000).
-# Hopper and Walker2d keep the relative rule their bundled policies were picked by.
-MEDIUM_RETURN = {"halfcheetah": 4800.0, "ant": 3000.0}
+# Walker2d: robomimic's BC on D4RL Walker2d-Medium returns 3050 (its HalfCheetah-Medium, 4791, is
+# the 4800 above); 40% of our walker2d expert picked a crouched, left-knee-locked gait 5.6-7.1 D4RL
+# state stds from D4RL's (docs/results-intro.md), so walker2d was re-picked (revision 2, ``repick_medium``).
+# Hopper keeps the relative rule (its medium data sits within 2.3 D4RL stds of D4RL's on every state).
+MEDIUM_RETURN = {"halfcheetah": 4800.0, "ant": 3000.0, "walker2d": 3000.0}
 
 
 def pick_checkpoints(curve: list[dict], medium_band=(1 / 3, 1 / 2), replay_count: int = 10,
@@ -152,3 +155,41 @@ def export_policies(run_dir: "str | Path", domain: str, dest: "str | Path | None
                                      "return_std": row["return_std"]}
     write_text_atomic(dest / "card.json", json.dumps(card, indent=2))
     return dest
+
+
+def policy_revision(domain: str) -> int:
+    """The card's ``revision`` (1 when absent): bumped when a domain's bundled weights change, so that
+    datasets cached under the old weights are not reused (``dmc.benchmark.make.default_path``)."""
+    path = WEIGHTS / get_domain(domain).key / "card.json"
+    return int(json.loads(path.read_text()).get("revision", 1)) if path.exists() else 1
+
+
+def repick_medium(domain: str, medium_return: float, dest: "str | Path | None" = None) -> dict:
+    """Re-pick a bundled medium among the checkpoints a card kept, by D4RL's medium level.
+
+    For policies exported before their run's curve was committed: only the kept checkpoints
+    (expert, medium, replay_NN) are candidates. The chosen one's weights become ``medium.safetensors``,
+    the card records the rule and the old pick and its ``revision`` goes up by one. Returns the card."""
+    d = get_domain(domain)
+    folder = Path(dest) if dest else WEIGHTS / d.key
+    card = json.loads((folder / "card.json").read_text())
+    kept = {name: dict(row, name=name) for name, row in card["checkpoints"].items()}
+    by_step = {}
+    for name in sorted(kept, key=lambda n: (n == "medium", n)):  # a replay_NN names a step before "medium" does
+        by_step.setdefault(kept[name]["step"], kept[name])
+    picks = pick_checkpoints(sorted(by_step.values(), key=lambda r: r["step"]), medium_return=medium_return)
+    if picks["expert"]["step"] != kept["expert"]["step"]:
+        raise DmcError(f"{folder / 'card.json'}: the best kept checkpoint is {picks['expert']['name']}, "
+                       f"not the card's expert; re-export the run instead")
+    new = picks["medium"]
+    tensors = load_file(str(folder / f"{new['name']}.safetensors"))
+    old = card["checkpoints"]["medium"]
+    with atomic_path(folder / "medium.safetensors") as tmp:
+        save_file(tensors, str(tmp))
+    card["checkpoints"]["medium"] = {k: new[k] for k in ("step", "return_mean", "return_std")}
+    card.update(revision=int(card.get("revision", 1)) + 1, medium_in_band=picks["medium_in_band"],
+                medium_target=picks["medium_target"],
+                medium_rule=picks["medium_rule"] + " among the card's kept checkpoints (repick_medium)",
+                medium_before={**old, "rule": card.get("medium_rule", "40% of the expert")})
+    write_text_atomic(folder / "card.json", json.dumps(card, indent=2))
+    return card
