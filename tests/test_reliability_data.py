@@ -181,7 +181,6 @@ def test_default_cache_name_is_versioned_so_old_made_files_are_not_reused(tmp_pa
     assert name != "hopper-source-medium-n1000000-s0.hdf5" and name.endswith("-v3.hdf5")
 
 
-
 # -- (9) a file that declares more rows than memory can hold is refused before reading --------------
 
 def test_hdf5_declaring_a_billion_rows_is_refused_quickly(tmp_path, monkeypatch):

@@ -44,9 +44,16 @@ def default_path(domain: str, quality: str, seed: int, size: int | None, episode
     """Cache path of a made dataset; the amount is resolved first so the CLI and pipeline agree."""
     size, episodes = resolve_amount(domain, quality, size, episodes)
     amount = f"n{size}" if size is not None else f"ep{episodes}"
-    rev = policy_revision(domain)
-    weights = f"-r{rev}" if rev > 1 and policies_needed(domain, quality) else ""  # re-picked bundled policies
+    rev = weights_revision(domain, quality)
+    weights = f"-r{rev}" if rev else ""
     return dmc_home() / "datasets" / f"{domain}-{quality}-{amount}-s{seed}-{DATASET_VERSION}{weights}.hdf5"
+
+
+def weights_revision(domain: str, quality: str) -> int | None:
+    """The card revision of the bundled policies ``quality`` rolls out, where they were re-picked
+    (revision > 1); None for revision 1 or no policy (random), whose names and bytes stay as they were."""
+    rev = policy_revision(domain)
+    return rev if rev > 1 and policies_needed(domain, quality) else None
 
 
 def out_format(out: "str | Path") -> str:
@@ -154,8 +161,8 @@ def make_dataset(domain: str, quality: str, size: int | None = None, episodes: i
     data, policies = collect(d.name, q, size, episodes, seed)
     meta = {"policy": ",".join(policies), "domain": d.name, "quality": q, "seed": seed,
             "dmc_version": __version__, "dataset_version": DATASET_VERSION}
-    if policy_revision(d.name) > 1 and policies_needed(d.name, q):
-        meta["policy_revision"] = policy_revision(d.name)
+    if rev := weights_revision(d.name, q):
+        meta["policy_revision"] = rev
     if fmt == "npz":
         write_npz(data, path, metadata=meta)
     else:
