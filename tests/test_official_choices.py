@@ -152,6 +152,35 @@ def test_every_switch_changes_the_update():
     assert not np.isclose(float(m["q_loss"]), float(base_m["q_loss"]))
 
 
+def test_beta_zero_is_behaviour_cloning_and_a_negative_beta_is_refused():
+    """exp(0 * A) = 1 for every row, whatever the critic says: the actor loss is the plain BC loss."""
+    obs_dim, act_dim = 3, 2
+    rng = np.random.default_rng(0)
+
+    def batch(n):
+        return {"obs": jnp.asarray(rng.normal(size=(n, obs_dim)), jnp.float32),
+                "act": jnp.asarray(rng.uniform(-1, 1, (n, act_dim)), jnp.float32),
+                "rew": jnp.asarray(rng.normal(size=n) * 10, jnp.float32),
+                "nxt": jnp.asarray(rng.normal(size=(n, obs_dim)), jnp.float32), "done": jnp.zeros(n)}
+
+    src, tar = batch(8), batch(8)
+    src["omega"] = jnp.ones(8, jnp.float32)
+    metrics = {}
+    for beta in (0.0, 3.0):
+        cfg = IQLConfig(hidden=(16, 16), steps=10, beta=beta)
+        state = init_iql(jax.random.PRNGKey(1), obs_dim, act_dim, cfg)
+        for _ in range(20):  # let Q and V part so that A != 0
+            state, m = make_update(cfg)(state, src, tar)
+        metrics[beta] = m
+    m0, m3 = metrics[0.0], metrics[3.0]
+    assert float(m0["awr_weight_p10"]) == float(m0["awr_weight_p90"]) == 1.0
+    assert float(m3["awr_weight_p10"]) != float(m3["awr_weight_p90"])  # the check can fail: beta > 0 weights rows
+    p = get_run_profile("cpu", **parse_run_overrides(["learner.beta=0"], base="cpu"))
+    assert p.learner_knobs() == {"beta": 0.0}
+    with pytest.raises(DmcError, match=r"learner.beta: expected a value >= 0 \(0 = behaviour cloning\)"):
+        parse_run_overrides(["learner.beta=-1"], base="cpu")
+
+
 def test_actor_source_weight_scales_the_source_rows_of_the_awr_loss():
     """1 is the plain batch mean (Eq. 11); 0 leaves the target rows' mean; between, a weighted mean."""
     x = jnp.asarray([4.0, 8.0, 1.0, 2.0, 3.0])  # 2 source rows, then 3 target rows

@@ -173,8 +173,11 @@ def check_learner_knob(key: str, value, item: str | None = None) -> None:
             raise DmcError(f"learner.{key}: expected a number, got {value!r}")
         if key in BATCH_KNOBS and (not isinstance(value, int) or value < 1):
             raise DmcError(f"learner.{key}: expected an integer >= 1, got {value!r}")
-        if key in ("lr", "beta", "polyak") and not value > 0:
+        if key in ("lr", "polyak") and not value > 0:
             raise DmcError(f"learner.{key}: expected a value > 0, got {value!r}")
+        # beta = 0 makes every AWR weight exp(0 A) = 1: behaviour cloning of the batch, a reference users ask for
+        if key == "beta" and not value >= 0:
+            raise DmcError(f"learner.{key}: expected a value >= 0 (0 = behaviour cloning), got {value!r}")
         if key == "actor_source_weight" and not value >= 0:
             raise DmcError(f"learner.{key}: expected a weight >= 0, got {value!r}")
         if key in ("expectile", "gamma") and not 0 < value < 1:
