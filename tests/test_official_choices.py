@@ -115,6 +115,14 @@ def test_learner_switches_are_validated_and_reachable_by_set():
     assert p.synthetic_share() is None and not p.drop_filtered
 
 
+def _random_batch(rng, n, obs_dim, act_dim, rew_scale=1.0):
+    """n random transitions (obs, act in [-1, 1], rew, nxt, done = 0) for one learner update."""
+    return {"obs": jnp.asarray(rng.normal(size=(n, obs_dim)), jnp.float32),
+            "act": jnp.asarray(rng.uniform(-1, 1, (n, act_dim)), jnp.float32),
+            "rew": jnp.asarray(rng.normal(size=n) * rew_scale, jnp.float32),
+            "nxt": jnp.asarray(rng.normal(size=(n, obs_dim)), jnp.float32), "done": jnp.zeros(n)}
+
+
 def test_every_switch_changes_the_update():
     """Each switch is live: flipping it changes the parameters after one update."""
     obs_dim, act_dim = 3, 2
@@ -122,14 +130,7 @@ def test_every_switch_changes_the_update():
     k = jax.random.PRNGKey(0)
     prior = model.init(k, jnp.zeros((1, obs_dim)), jnp.zeros((1, act_dim)), k)
     rng = np.random.default_rng(0)
-
-    def batch(n):
-        return {"obs": jnp.asarray(rng.normal(size=(n, obs_dim)), jnp.float32),
-                "act": jnp.asarray(rng.uniform(-1, 1, (n, act_dim)), jnp.float32),
-                "rew": jnp.asarray(rng.normal(size=n), jnp.float32), "nxt": jnp.asarray(rng.normal(size=(n, obs_dim)), jnp.float32),
-                "done": jnp.zeros(n)}
-
-    src, tar = batch(8), batch(8)
+    src, tar = _random_batch(rng, 8, obs_dim, act_dim), _random_batch(rng, 8, obs_dim, act_dim)
     src["omega"] = jnp.asarray(rng.uniform(size=8), jnp.float32)
 
     def actor_after(**fields):
@@ -156,21 +157,15 @@ def test_beta_zero_is_behaviour_cloning_and_a_negative_beta_is_refused():
     """exp(0 * A) = 1 for every row, whatever the critic says: the actor loss is the plain BC loss."""
     obs_dim, act_dim = 3, 2
     rng = np.random.default_rng(0)
-
-    def batch(n):
-        return {"obs": jnp.asarray(rng.normal(size=(n, obs_dim)), jnp.float32),
-                "act": jnp.asarray(rng.uniform(-1, 1, (n, act_dim)), jnp.float32),
-                "rew": jnp.asarray(rng.normal(size=n) * 10, jnp.float32),
-                "nxt": jnp.asarray(rng.normal(size=(n, obs_dim)), jnp.float32), "done": jnp.zeros(n)}
-
-    src, tar = batch(8), batch(8)
+    src, tar = (_random_batch(rng, 8, obs_dim, act_dim, rew_scale=10.0),
+                _random_batch(rng, 8, obs_dim, act_dim, rew_scale=10.0))
     src["omega"] = jnp.ones(8, jnp.float32)
     metrics = {}
     for beta in (0.0, 3.0):
         cfg = IQLConfig(hidden=(16, 16), steps=10, beta=beta)
-        state = init_iql(jax.random.PRNGKey(1), obs_dim, act_dim, cfg)
+        state, update = init_iql(jax.random.PRNGKey(1), obs_dim, act_dim, cfg), make_update(cfg)
         for _ in range(20):  # let Q and V part so that A != 0
-            state, m = make_update(cfg)(state, src, tar)
+            state, m = update(state, src, tar)
         metrics[beta] = m
     m0, m3 = metrics[0.0], metrics[3.0]
     assert float(m0["awr_weight_p10"]) == float(m0["awr_weight_p90"]) == 1.0
