@@ -182,6 +182,71 @@ def test_ot_deviation_is_higher_for_source_rows_near_the_target():
     assert auc(d[:100], d[100:]) > 0.95
 
 
+def test_ot_deviation_resumes_from_the_chunks_it_saved(tmp_path, capsys):
+    """A stopped OT run goes on from its saved chunks: a saved chunk is loaded (not solved again), a
+    missing or malformed one is solved, and a folder of another OT problem is refused."""
+    from dmc.gap.transport import TransportConfig, ot_deviation
+
+    src, tar, cfg = tiny(200, seed=3), tiny(120, seed=4), TransportConfig(chunk=64)  # chunks 64, 64, 64, 8
+    full = ot_deviation(src, tar, cfg)
+    folder = tmp_path / "ot"
+    np.testing.assert_array_equal(ot_deviation(src, tar, cfg, resume_dir=folder), full)
+    assert sorted(f.name for f in folder.iterdir()) == ["chunk-00000.npy", "chunk-00001.npy", "chunk-00002.npy",
+                                                        "chunk-00003.npy", "chunks.json"]
+    np.save(folder / "chunk-00001.npy", np.full(64, -7.0, np.float32))  # a marker: loaded, never solved
+    (folder / "chunk-00002.npy").unlink()  # as if the run had stopped after chunk 1
+    np.save(folder / "chunk-00003.npy", np.zeros(5, np.float32))  # the wrong length: solved again
+    d = ot_deviation(src, tar, cfg, resume_dir=folder)
+    assert (d[64:128] == -7.0).all()
+    np.testing.assert_array_equal(np.delete(d, np.s_[64:128]), np.delete(full, np.s_[64:128]))
+    assert "chunk-00003.npy: not 8 finite float32 values" in capsys.readouterr().err
+    assert np.load(folder / "chunk-00003.npy").shape == (8,)
+    with pytest.raises(DmcError, match=r"chunks.json was written for another OT problem .*'chunk': \(64, 32\)"):
+        ot_deviation(src, tar, TransportConfig(chunk=32), resume_dir=folder)
+    with pytest.raises(DmcError, match=r"'n_source': \(200, 150\)"):
+        ot_deviation(src.select(slice(0, 150)), tar, cfg, resume_dir=folder)
+
+
+def test_a_stopped_transport_scores_stage_resumes_and_leaves_only_its_scores(tmp_path, monkeypatch):
+    """The pipeline's scores stage keeps the OT chunks of a run that stopped and solves only the rest."""
+    import dmc.gap.transport as transport
+    from dmc.experiments.cache import stage_folder
+    from dmc.experiments.pipeline import _stage_scores
+    from dmc.gap.estimators import estimator_config
+
+    monkeypatch.setenv("DMC_HOME", str(tmp_path / "home"))
+    src, tar, p = tiny(200, seed=3), tiny(120, seed=4), get_run_profile("demo", ot_chunk=64)
+    hashes = {"source": "s" * 64, "target": "t" * 64}
+    full = transport.ot_deviation(src, tar, transport.TransportConfig(chunk=64))
+    real, solved = transport._solver, []
+
+    def counting_solver(stop_after):
+        def make(cfg):
+            solve = real(cfg)
+
+            def counted(x, y):
+                if len(solved) == stop_after:
+                    raise KeyboardInterrupt  # the session ends mid-stage
+                solved.append(len(x))
+                return solve(x, y)
+            return counted
+        return make
+
+    monkeypatch.setattr(transport, "_solver", counting_solver(stop_after=2))
+    with pytest.raises(KeyboardInterrupt):
+        _stage_scores("transport", src, tar, hashes, p, quiet=True)
+    folder = stage_folder("scores", estimator_config("transport", p), hashes)
+    assert not (folder / "stage.json").exists()
+    assert sorted(f.name for f in (folder / "partial").glob("chunk-*.npy")) == ["chunk-00000.npy", "chunk-00001.npy"]
+
+    solved.clear()
+    monkeypatch.setattr(transport, "_solver", counting_solver(stop_after=None))
+    scores, _ = _stage_scores("transport", src, tar, hashes, p, quiet=True)
+    assert solved == [64, 8]  # chunks 2 and 3 only
+    np.testing.assert_array_equal(scores, full)
+    assert sorted(f.name for f in folder.iterdir() if not f.name.startswith(".")) == ["scores.npy", "stage.json"]
+
+
 def test_estimator_registry(domains):
     from dmc.gap.estimators import ESTIMATORS, estimate, estimator_config
 
@@ -217,7 +282,7 @@ TINY = dict(iql_steps=200, eval_every=100, eval_episodes=1, cvae_steps=50, cvae_
                                  "steps_per_call": 50, "batch_size": 64, "sample_batch": 200})
 
 E2E = ["iql", "dara", "bosa", "srpo", "igdf", "otdf", "dmc", "dmc-k", "dmc-upsample-target", "dmc-no-guidance",
-       "dmc-classifier", "dmc-no-q-weight", "iql-target", "dmc-official"]
+       "dmc-classifier", "dmc-no-q-weight", "iql-target", "dmc-official", "bc-target"]
 
 
 @pytest.mark.parametrize("algo", E2E)
@@ -251,3 +316,19 @@ def test_the_target_only_reference_never_sees_the_source(files, tmp_path):
             curves[algo, name] = [(r["step"], r["return_mean"]) for r in rec["curve"]]
     assert curves["iql-target", "a"] == curves["iql-target", "b"]
     assert curves["iql", "a"] != curves["iql", "b"]
+
+
+def test_bc_target_is_iql_target_at_beta_zero(files, tmp_path):
+    """bc-target is the same run as iql-target with learner.beta=0, under the plain profile's name
+    (so it is a column of its own in the tables); setting its beta otherwise is refused."""
+    p = get_run_profile("demo", **TINY)
+    common = dict(seed=0, source=files / "source.hdf5", target=files / "target.hdf5", runs_dir=tmp_path, quiet=True)
+    bc = run("hopper-gravity-m-m", "bc-target", p, **common)
+    ref = run("hopper-gravity-m-m", "iql-target", get_run_profile(p, learner_overrides={"beta": 0.0}), **common)
+    awr = run("hopper-gravity-m-m", "iql-target", p, **common)
+    assert bc["profile"] == p.name and ref["profile"] != p.name
+    assert bc["learner_config"]["beta"] == 0.0 and awr["learner_config"]["beta"] == 3.0
+    assert [r["return_mean"] for r in bc["curve"]] == [r["return_mean"] for r in ref["curve"]]
+    assert [r["target_action_mse"] for r in bc["curve"]] != [r["target_action_mse"] for r in awr["curve"]]
+    with pytest.raises(DmcError, match=r"--algo bc-target fixes learner.beta=0; got learner.beta=3"):
+        run("hopper-gravity-m-m", "bc-target", get_run_profile(p, learner_overrides={"beta": 3.0}), **common)

@@ -13,7 +13,7 @@ def register(sub) -> None:
     p.add_argument("--obs-dim", type=int, metavar="N", help="without --task: the observation width the files must have")
     p.add_argument("--act-dim", type=int, metavar="N", help="without --task: the action width the files must have")
     p.add_argument("--algo", default="dmc", help="dmc, iql, dara, bosa, srpo, igdf, otdf, or an ablation "
-                   "(dmc-k, dmc-upsample-target, dmc-no-guidance, dmc-classifier, dmc-no-q-weight), or iql-target (IQL on the target data alone)")
+                   "(dmc-k, dmc-upsample-target, dmc-no-guidance, dmc-classifier, dmc-no-q-weight), or the target-only references iql-target (IQL on the target data) and bc-target (behaviour cloning of it)")
     p.add_argument("--profile", default="cpu", help="demo | cpu | long | paper")
     p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--seeds", metavar="S,S,...", help="several seeds in one process, training vmapped "

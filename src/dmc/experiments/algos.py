@@ -31,12 +31,24 @@ class Algo:
     # the scores the diffusion model is trained on, if not the estimator's own (dmc-official)
     diffusion_estimator: str | None = None
     prior_trained: bool = True  # False: the behaviour CVAE keeps its random initialisation (dmc-official)
+    learner_fixed: tuple[tuple[str, float], ...] = ()  # learner. knobs the algorithm is defined by (bc-target: beta 0)
 
     def lambda_for(self, shift: str) -> float:
         """The policy-prior coefficient for a task with this shift."""
         if shift == "kinematic" and self.cvae_lambda_kinematic is not None:
             return self.cvae_lambda_kinematic
         return self.cvae_lambda
+
+    def knobs(self, profile_knobs: dict) -> dict:
+        """The learner's knobs: the profile's ``learner.`` overrides and the algorithm's fixed ones; a
+        profile that sets one of those to another value is refused (it would be another algorithm)."""
+        out = dict(profile_knobs)
+        for key, value in self.learner_fixed:
+            if key in out and out[key] != value:
+                raise DmcError(f"--algo {self.name} fixes learner.{key}={value:g}; got learner.{key}={out[key]!r} "
+                               f"(drop that --set, or use an algorithm that lets it vary)")
+            out[key] = value
+        return out
 
 
 _DMC = Treatment("dmc", xi=0.5)
@@ -62,6 +74,10 @@ ALGOS = {
     # a reference outside the paper: what the target data alone is worth
     "iql-target": Algo("iql-target", None, False, Treatment("uniform"), 0.0, use_source=False,
                        description="IQL on the target data alone (no source data): does the source help at all?"),
+    # beta = 0: every AWR weight is 1, so the actor clones the target's actions (Q and V still train)
+    "bc-target": Algo("bc-target", None, False, Treatment("uniform"), 0.0, use_source=False,
+                      learner_fixed=(("beta", 0.0),),
+                      description="behaviour cloning of the target data alone (iql-target with beta = 0)"),
     # DmC's ablations
     "dmc-k": Algo("dmc-k", "knn", False, _DMC, 0.1,
                   description="DmC with the k-NN score only, no diffusion (the paper's DmC-K and 'w/o diffusion')"),

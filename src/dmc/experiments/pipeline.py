@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import shutil
 import sys
 import time
 from dataclasses import asdict
@@ -38,7 +39,7 @@ from dmc.experiments.profiles import RunProfile, get_run_profile
 from dmc.experiments.runfolder import run_folder
 from dmc.experiments.tasks import DataTask, Task, data_task, parse_task
 from dmc.names import check_name
-from dmc.paths import atomic_path, file_sha256, write_text_atomic
+from dmc.paths import atomic_path, file_sha256, remove_stale_temps, write_text_atomic
 from dmc.stamp import stamp
 from dmc.train import TrainConfig, train_offline, train_offline_seeds
 
@@ -88,8 +89,11 @@ def _stage_scores(estimator: str | None, source, target, hashes, profile, quiet,
     config = estimator_config(estimator, profile, seed)
 
     def compute(folder: Path) -> dict:
-        w = estimate(estimator, source, target, profile, seed).values
+        partial = folder / "partial"  # a stopped OT stage's solved chunks; the next run resumes from them
+        remove_stale_temps(partial)  # the stage's lock is held: these are a killed writer's
+        w = estimate(estimator, source, target, profile, seed, work_dir=partial).values
         _save_npy(folder / "scores.npy", w)
+        shutil.rmtree(partial, ignore_errors=True)
         return {"n": len(w), "mean": float(w.mean())}
 
     folder, _, hit = cached_stage("scores", config, {"source": hashes["source"], "target": hashes["target"]}, compute)
@@ -347,8 +351,8 @@ def _prepare(t: Task, a: Algo, p: RunProfile, seed: int, data: dict, quiet: bool
 
     state, update = make_learner(a.learner, jax.random.PRNGKey(seed), src.obs_dim, src.action_dim, hidden=p.hidden,
                                  steps=p.iql_steps, cvae_lambda=lam, cvae_model=cvae_model, cvae_params=cvae_params,
-                                 iql=p.iql_fields(), knobs=p.learner_knobs())
-    config = learner_config(a.learner, p.hidden, p.iql_steps, lam, p.iql_fields(), p.learner_knobs())
+                                 iql=p.iql_fields(), knobs=a.knobs(p.learner_knobs()))
+    config = learner_config(a.learner, p.hidden, p.iql_steps, lam, p.iql_fields(), a.knobs(p.learner_knobs()))
     return {"seed": seed, "scores": scores, "synth_scores": synth_scores, "train_src": train_src,
             "learner_config": {"class": type(config).__name__, **asdict(config)},
             "train_scores": train_scores, "train_tar": train_tar, "reward_scale": reward_scale, "lam": lam,
@@ -459,6 +463,7 @@ def run(task: "str | Task | None", algo: str = "dmc", profile: "str | RunProfile
     t = _task(task, source, target)
     a = get_algo(algo)
     p = get_run_profile(profile)
+    a.knobs(p.learner_knobs())  # an algorithm's fixed learner knob set otherwise: refused before any stage
     name = check_name(name, "--name") if name else f"{t.name}-{a.name}-{p.name}-s{seed}"
     out = Path(runs_dir) / name
 
@@ -507,6 +512,7 @@ def run_seeds(task: "str | Task | None", algo: str = "dmc", profile: "str | RunP
     t = _task(task, source, target)
     a = get_algo(algo)
     p = get_run_profile(profile)
+    a.knobs(p.learner_knobs())
     group = Path(runs_dir) / f"{t.name}-{a.name}-{p.name}-seeds{'-'.join(map(str, seeds))}"
     t0 = time.time()
     data = _load_datasets(t, p, source, target, quiet, target_dir)

@@ -67,7 +67,8 @@ def estimator_config(name: str, profile, seed: int = 0) -> dict:
     return cfg
 
 
-def _values(name: str, source: Transitions, target: Transitions, profile, seed: int) -> tuple[np.ndarray, dict]:
+def _values(name: str, source: Transitions, target: Transitions, profile, seed: int,
+            work_dir=None) -> tuple[np.ndarray, dict]:
     if name in ("knn", "knn-conditional"):
         from dmc.gap.knn import knn_scores
 
@@ -98,7 +99,7 @@ def _values(name: str, source: Transitions, target: Transitions, profile, seed: 
     if name == "transport":
         from dmc.gap.transport import TransportConfig, ot_deviation
 
-        return ot_deviation(source, target, TransportConfig(chunk=profile.ot_chunk)), {}
+        return ot_deviation(source, target, TransportConfig(chunk=profile.ot_chunk), resume_dir=work_dir), {}
     if name == "dynamics":
         from dmc.gap.dynamics import DynamicsConfig, train_dynamics
 
@@ -110,15 +111,19 @@ def _values(name: str, source: Transitions, target: Transitions, profile, seed: 
     raise AssertionError(name)
 
 
-def estimate(name: str, source: Transitions, target: Transitions, profile, seed: int = 0) -> Estimate:
+def estimate(name: str, source: Transitions, target: Transitions, profile, seed: int = 0,
+             work_dir=None) -> Estimate:
     """Run gap estimator ``name`` on (source, target) with ``profile``'s budgets.
+
+    ``work_dir``: where a long estimator keeps its partial results so that a stopped run resumes
+    (the transport estimator's solved chunks); a folder for these inputs and budgets only.
 
     ``profile`` is a ``dmc.experiments.RunProfile`` (or any object with the fields of
     ``ESTIMATORS[name]``, e.g. ``dmc.experiments.get_run_profile("demo")``).
     """
     _, _, closer_is_higher = _check(name)
     t0 = time.time()
-    values, info = _values(name, source, target, profile, seed)
+    values, info = _values(name, source, target, profile, seed, work_dir)
     values = np.asarray(values, np.float32)
     if values.shape != (len(source),) or not np.all(np.isfinite(values)):
         raise DmcError(f"gap estimator {name!r} gave {values.shape} values for {len(source)} source rows "

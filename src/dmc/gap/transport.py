@@ -12,17 +12,27 @@ cost is scaled by its maximum for the solver (``scale_cost="max_cost"``), and Si
 that d is the coupling's *conditional* mean cost, comparable across chunks (the official d scales
 with 1 / chunk size, which makes the shorter last chunk look farther from the target). Rankings
 inside a chunk are unchanged. Features are the raw s ++ a ++ s', as in the official code.
+
+On one CPU core a 1M-row source takes one to two hours, so ``ot_deviation(resume_dir=...)`` saves
+each chunk's d as it is solved and loads the chunks already there: a run stopped mid-way (the end of
+a session, a killed process) goes on from the last finished chunk, on this machine or another one
+the folder was copied to.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+import sys
+from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from dmc.data import Transitions
+from dmc.errors import DmcError
+from dmc.paths import atomic_path, write_text_atomic
 
 
 @dataclass(frozen=True)
@@ -65,16 +75,66 @@ def _solver(cfg: TransportConfig):
 
 
 def ot_deviation(source: Transitions, target: Transitions, cfg: TransportConfig = TransportConfig(),
-                 quiet: bool = True) -> np.ndarray:
-    """d for every source transition (N,), float32; high (near 0) = close to the target data."""
+                 quiet: bool = True, resume_dir: "str | Path | None" = None) -> np.ndarray:
+    """d for every source transition (N,), float32; high (near 0) = close to the target data.
+
+    ``resume_dir``: a folder for this (source, target, cfg) alone (the pipeline gives its scores
+    stage's folder, keyed by both datasets' sha256). Each solved chunk is written there atomically as
+    ``chunk-NNNNN.npy`` and a chunk found there is loaded, not solved again. ``chunks.json`` records
+    the sizes and the config, and a folder written for other sizes or another config is refused."""
     from tqdm import tqdm
 
-    x, y = source.sas(), jnp.asarray(target.sas())
-    solve = _solver(cfg)
+    x, y = source.sas(), None
+    starts = range(0, len(x), cfg.chunk)
+    folder = None if resume_dir is None else _resume_folder(Path(resume_dir), len(x), len(target), cfg)
+    solve = None
     out = []
-    for i in tqdm(range(0, len(x), cfg.chunk), disable=quiet, desc="ot", unit="chunk"):
-        out.append(np.asarray(solve(jnp.asarray(x[i:i + cfg.chunk]), y)))
+    for n, i in enumerate(tqdm(starts, disable=quiet, desc="ot", unit="chunk")):
+        rows = min(cfg.chunk, len(x) - i)
+        path = None if folder is None else folder / f"chunk-{n:05d}.npy"
+        d = _load_chunk(path, rows)
+        if d is None:
+            if solve is None:
+                solve, y = _solver(cfg), jnp.asarray(target.sas())
+            d = np.asarray(solve(jnp.asarray(x[i:i + cfg.chunk]), y), np.float32)
+            if path is not None:
+                with atomic_path(path) as tmp, open(tmp, "wb") as f:
+                    np.save(f, d)
+        out.append(d)
     d = np.concatenate(out).astype(np.float32)
     if not np.all(np.isfinite(d)):
         raise FloatingPointError("OT deviation is not finite; try cost='cosine' or a larger epsilon")
     return d
+
+
+def _resume_folder(folder: Path, n_source: int, n_target: int, cfg: TransportConfig) -> Path:
+    """The resume folder, made if new; refused if it was written for other sizes or another config."""
+    want = {"n_source": n_source, "n_target": n_target, **asdict(cfg)}
+    meta = folder / "chunks.json"
+    if meta.exists():
+        try:
+            have = json.loads(meta.read_text())
+        except ValueError as e:
+            raise DmcError(f"{meta}: unreadable ({e}); delete the folder {folder} to start the OT scores anew") from None
+        if have != want:
+            diff = {k: (have.get(k), v) for k, v in want.items() if have.get(k) != v}
+            raise DmcError(f"{meta} was written for another OT problem (key: (there, here) = {diff}); "
+                           f"expected a folder of this source, target and config, or an empty one")
+    else:
+        folder.mkdir(parents=True, exist_ok=True)
+        write_text_atomic(meta, json.dumps(want, indent=2))
+    return folder
+
+
+def _load_chunk(path: Path | None, rows: int) -> np.ndarray | None:
+    """A saved chunk's d, or None to solve it (absent, or not ``rows`` finite float32 values)."""
+    if path is None or not path.exists():
+        return None
+    try:
+        d = np.load(path, allow_pickle=False)
+    except (ValueError, OSError) as e:
+        d = e
+    if isinstance(d, np.ndarray) and d.shape == (rows,) and d.dtype == np.float32 and np.isfinite(d).all():
+        return d
+    print(f"[ot] {path}: not {rows} finite float32 values; solving the chunk again", file=sys.stderr, flush=True)
+    return None
