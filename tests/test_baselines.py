@@ -196,10 +196,12 @@ def test_ot_deviation_resumes_from_the_chunks_it_saved(tmp_path, capsys):
     np.save(folder / "chunk-00001.npy", np.full(64, -7.0, np.float32))  # a marker: loaded, never solved
     (folder / "chunk-00002.npy").unlink()  # as if the run had stopped after chunk 1
     np.save(folder / "chunk-00003.npy", np.zeros(5, np.float32))  # the wrong length: solved again
+    (folder / "chunk-00000.npy").write_bytes((folder / "chunk-00000.npy").read_bytes()[:100])  # truncated: again
     d = ot_deviation(src, tar, cfg, resume_dir=folder)
     assert (d[64:128] == -7.0).all()
     np.testing.assert_array_equal(np.delete(d, np.s_[64:128]), np.delete(full, np.s_[64:128]))
-    assert "chunk-00003.npy: not 8 finite float32 values" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "chunk-00003.npy: not 8 finite float32 values" in err and "chunk-00000.npy: not 64" in err
     assert np.load(folder / "chunk-00003.npy").shape == (8,)
     with pytest.raises(DmcError, match=r"chunks.json was written for another OT problem .*'chunk': \(64, 32\)"):
         ot_deviation(src, tar, TransportConfig(chunk=32), resume_dir=folder)

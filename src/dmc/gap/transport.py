@@ -132,9 +132,9 @@ def _load_chunk(path: Path | None, rows: int) -> np.ndarray | None:
         return None
     try:
         d = np.load(path, allow_pickle=False)
-    except (ValueError, OSError) as e:
-        d = e
-    if isinstance(d, np.ndarray) and d.shape == (rows,) and d.dtype == np.float32 and np.isfinite(d).all():
-        return d
+        if d.shape == (rows,) and d.dtype == np.float32 and np.isfinite(d).all():
+            return d
+    except (ValueError, OSError, EOFError):  # truncated, empty, not an .npy
+        pass
     print(f"[ot] {path}: not {rows} finite float32 values; solving the chunk again", file=sys.stderr, flush=True)
     return None
