@@ -98,6 +98,14 @@ def folder_lock(folder: "str | os.PathLike", wait: bool = True, poll: float = 0.
             fcntl.flock(f.fileno(), fcntl.LOCK_UN)
 
 
+def write_npy_atomic(path: "str | os.PathLike", array) -> None:
+    """``np.save`` through ``atomic_path``: never half an .npy file under ``path``."""
+    import numpy as np
+
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.save(f, array)  # a file object: np.save(path) would append ".npy" to the temp name
+
+
 def write_text_atomic(path: "str | os.PathLike", text: str) -> None:
     with atomic_path(path) as tmp:
         Path(tmp).write_text(text)

@@ -39,7 +39,7 @@ from dmc.experiments.profiles import RunProfile, get_run_profile
 from dmc.experiments.runfolder import run_folder
 from dmc.experiments.tasks import DataTask, Task, data_task, parse_task
 from dmc.names import check_name
-from dmc.paths import atomic_path, file_sha256, remove_stale_temps, write_text_atomic
+from dmc.paths import atomic_path, file_sha256, remove_stale_temps, write_npy_atomic, write_text_atomic
 from dmc.stamp import stamp
 from dmc.train import TrainConfig, train_offline, train_offline_seeds
 
@@ -47,11 +47,6 @@ from dmc.train import TrainConfig, train_offline, train_offline_seeds
 def _say(quiet: bool, msg: str) -> None:
     if not quiet:
         print(msg, flush=True)
-
-
-def _save_npy(path: Path, array: np.ndarray) -> None:
-    with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        np.save(f, array)  # a file object: np.save(path) would append ".npy" to the temp name
 
 
 def dataset_path(domain: str, quality: str, profile: RunProfile, seed: int, role: str) -> tuple[Path, str]:
@@ -92,7 +87,7 @@ def _stage_scores(estimator: str | None, source, target, hashes, profile, quiet,
         partial = folder / "partial"  # a stopped OT stage's solved chunks; the next run resumes from them
         remove_stale_temps(partial)  # the stage's lock is held: these are a killed writer's
         w = estimate(estimator, source, target, profile, seed, work_dir=partial).values
-        _save_npy(folder / "scores.npy", w)
+        write_npy_atomic(folder / "scores.npy", w)
         shutil.rmtree(partial, ignore_errors=True)
         return {"n": len(w), "mean": float(w.mean())}
 
@@ -140,7 +135,7 @@ def _stage_diffusion(algo, source, scores, hashes, profile, seed, quiet,
             ckpt.unlink()
             synth, y = fit_and_sample()
         write_hdf5(synth, folder / "synthetic.hdf5")
-        _save_npy(folder / "synthetic_scores.npy", np.asarray(y, np.float32))
+        write_npy_atomic(folder / "synthetic_scores.npy", np.asarray(y, np.float32))
         return {"n": len(synth)}
 
     folder, _, hit = cached_stage("diffusion", config, inputs, compute)
@@ -349,10 +344,11 @@ def _prepare(t: Task, a: Algo, p: RunProfile, seed: int, data: dict, quiet: bool
             cvae_model, cvae_params = _stage_prior(tar, hashes, p, seed, quiet, trained=a.prior_trained)
     seconds["prior"] = time.time() - t0
 
+    knobs = a.knobs(p.learner_knobs())
     state, update = make_learner(a.learner, jax.random.PRNGKey(seed), src.obs_dim, src.action_dim, hidden=p.hidden,
                                  steps=p.iql_steps, cvae_lambda=lam, cvae_model=cvae_model, cvae_params=cvae_params,
-                                 iql=p.iql_fields(), knobs=a.knobs(p.learner_knobs()))
-    config = learner_config(a.learner, p.hidden, p.iql_steps, lam, p.iql_fields(), a.knobs(p.learner_knobs()))
+                                 iql=p.iql_fields(), knobs=knobs)
+    config = learner_config(a.learner, p.hidden, p.iql_steps, lam, p.iql_fields(), knobs)
     return {"seed": seed, "scores": scores, "synth_scores": synth_scores, "train_src": train_src,
             "learner_config": {"class": type(config).__name__, **asdict(config)},
             "train_scores": train_scores, "train_tar": train_tar, "reward_scale": reward_scale, "lam": lam,

@@ -32,7 +32,7 @@ import numpy as np
 
 from dmc.data import Transitions
 from dmc.errors import DmcError
-from dmc.paths import atomic_path, write_text_atomic
+from dmc.paths import write_npy_atomic, write_text_atomic
 
 
 @dataclass(frozen=True)
@@ -98,8 +98,7 @@ def ot_deviation(source: Transitions, target: Transitions, cfg: TransportConfig 
                 solve, y = _solver(cfg), jnp.asarray(target.sas())
             d = np.asarray(solve(jnp.asarray(x[i:i + cfg.chunk]), y), np.float32)
             if path is not None:
-                with atomic_path(path) as tmp, open(tmp, "wb") as f:
-                    np.save(f, d)
+                write_npy_atomic(path, d)
         out.append(d)
     d = np.concatenate(out).astype(np.float32)
     if not np.all(np.isfinite(d)):
