@@ -260,3 +260,41 @@ def test_a_run_folder_from_before_a_budget_field_existed_still_resumes(tmp_path)
     # ... and it was trained in the installed MuJoCo's physics: a run in the default physics is another run
     with pytest.raises(DmcError, match='physics: "native" -> "mujoco210"'):
         _check(tmp_path, {**new, "physics": "mujoco210"})
+
+
+def test_a_run_in_run_cache_commits_what_a_resume_needs(random_policy_files, profile, tmp_path):
+    """run-cache/'s .gitignore, under the root one, lets in a run's manifest, checkpoint and metrics
+    (and keeps out the lock and TensorBoard), so a fresh clone of the commit resumes the run."""
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    git = shutil.which("git")
+    if git is None:
+        pytest.skip("git is not installed")
+    root = Path(__file__).resolve().parents[1]
+    repo = tmp_path / "repo"
+    (repo / "run-cache").mkdir(parents=True)
+    shutil.copy(root / ".gitignore", repo / ".gitignore")
+    shutil.copy(root / "run-cache" / ".gitignore", repo / "run-cache" / ".gitignore")
+    rec = _run(random_policy_files, profile, repo / "run-cache", name="long")
+    (repo / "run-cache" / "long" / "tb").mkdir(exist_ok=True)
+    (repo / "run-cache" / "long" / "tb" / "events").write_text("x")
+
+    def g(*a, cwd=repo):
+        return subprocess.run([git, *a], cwd=cwd, check=True, capture_output=True, text=True).stdout
+
+    g("init", "-q")
+    g("add", "run-cache")
+    staged = set(g("diff", "--cached", "--name-only").split())
+    for name in ("run.json", "checkpoint.msgpack", "metrics.jsonl", "result.json"):
+        assert f"run-cache/long/{name}" in staged, f"{name} would not be committed"
+    assert not any("/tb/" in p or p.endswith(".lock") for p in staged)
+    g("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "x")
+    g("clone", "-q", str(repo), str(tmp_path / "clone"), cwd=tmp_path)
+    clone = tmp_path / "clone" / "run-cache"
+    (clone / "long" / "result.json").unlink()  # a run stopped after its last checkpoint: resumes, no retraining
+    ckpt = (clone / "long" / "checkpoint.msgpack").stat().st_mtime_ns
+    again = _run(random_policy_files, profile, clone, name="long")
+    assert again["curve"] == rec["curve"]
+    assert (clone / "long" / "checkpoint.msgpack").stat().st_mtime_ns == ckpt, "the clone trained again"
