@@ -5,8 +5,11 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
+import subprocess
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -265,10 +268,6 @@ def test_a_run_folder_from_before_a_budget_field_existed_still_resumes(tmp_path)
 def test_a_run_in_run_cache_commits_what_a_resume_needs(random_policy_files, profile, tmp_path):
     """run-cache/'s .gitignore, under the root one, lets in a run's manifest, checkpoint and metrics
     (and keeps out the lock and TensorBoard), so a fresh clone of the commit resumes the run."""
-    import shutil
-    import subprocess
-    from pathlib import Path
-
     git = shutil.which("git")
     if git is None:
         pytest.skip("git is not installed")
