@@ -222,6 +222,36 @@ def test_a_failed_run_leaves_no_folder_behind(random_policy_files, profile, tmp_
     assert not (tmp_path / "y").exists()
 
 
+def test_a_run_killed_while_writing_its_record_never_looks_finished_without_its_metrics(random_policy_files, profile,
+                                                                                      tmp_path, monkeypatch):
+    """result.json marks a finished run (a sweep skips it), so metrics.jsonl is written, whole, before it."""
+    import dmc.experiments.pipeline as pipeline
+
+    real = pipeline.write_text_atomic
+
+    def dies_at(name):
+        def write(path, text):
+            if Path(path).name == name:
+                raise KeyboardInterrupt(f"killed while writing {name}")
+            real(path, text)
+        return write
+
+    monkeypatch.setattr(pipeline, "write_text_atomic", dies_at("metrics.jsonl"))
+    with pytest.raises(KeyboardInterrupt):
+        _run(random_policy_files, profile, tmp_path, name="a")
+    assert not (tmp_path / "a" / "result.json").exists() and not (tmp_path / "a" / "metrics.jsonl").exists()
+
+    monkeypatch.setattr(pipeline, "write_text_atomic", dies_at("result.json"))
+    with pytest.raises(KeyboardInterrupt):
+        _run(random_policy_files, profile, tmp_path, name="b")
+    rows = [json.loads(line) for line in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows] == [100, 200] and not (tmp_path / "b" / "result.json").exists()
+
+    monkeypatch.setattr(pipeline, "write_text_atomic", real)  # run again: it resumes from its checkpoint
+    rec = _run(random_policy_files, profile, tmp_path, name="b")
+    assert [r["step"] for r in rec["curve"]] == [100, 200] and (tmp_path / "b" / "result.json").exists()
+
+
 def test_a_run_folder_in_use_is_refused_and_stale_temps_are_cleaned(random_policy_files, profile, tmp_path):
     folder = tmp_path / "busy"
     with folder_lock(folder):

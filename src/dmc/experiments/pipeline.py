@@ -395,14 +395,13 @@ def _record(t: Task, a: Algo, p: RunProfile, data: dict, prep: dict, res: dict, 
         card["obs_norm"] = prep["obs_norm"].to_dict()
     export_policy(out, res["state"].actor.params, card, best_params=res.get("best_actor"),
                   no_best_note=NO_SIMULATOR if isinstance(t, DataTask) else None)
+    # metrics first, each file whole or absent: result.json marks a finished run (sweeps skip it)
+    write_text_atomic(out / "metrics.jsonl", "".join(json.dumps(row) + "\n" for row in res["curve"]))
     write_text_atomic(out / "result.json", json.dumps(record, indent=2))
     if publish is not None:
         check_name(p.name, "profile name")
         (Path(publish) / p.name).mkdir(parents=True, exist_ok=True)
         write_text_atomic(Path(publish) / p.name / f"{name}.json", json.dumps(record, indent=2))
-    with open(out / "metrics.jsonl", "w") as f:
-        for row in res["curve"]:
-            f.write(json.dumps(row) + "\n")
     return record
 
 
