@@ -260,6 +260,29 @@ def test_the_loop_keeps_each_seeds_best_actor_across_a_resume(random_policy_file
         assert same(second[1]["best_actor"], first[1]["best_actor"])
 
 
+def test_a_resumed_run_says_where_it_resumed_and_its_clock_spans_both_processes(random_policy_files, tmp_path,
+                                                                                monkeypatch):
+    """A long run trains across sessions: its curve's "seconds" must add the sessions up, not restart."""
+    import types
+
+    import dmc.train.loop as loop
+    from dmc.agents import make_learner
+    from dmc.agents.treatments import Treatment
+    from dmc.train import TrainConfig, train_offline
+
+    clock = iter([0.0, 10.0, 20.0, 100.0, 107.0])  # first process: start, two rows; second: start, one row
+    monkeypatch.setattr(loop, "time", types.SimpleNamespace(time=lambda: next(clock)))
+    monkeypatch.setattr(loop, "evaluate_policy", lambda *a, **k: {"return_mean": 1.0, "return_std": 0.0,
+                                                                  "normalized": 1.0, "normalized_std": 0.0})
+    src, tar = load(random_policy_files / "source.hdf5"), load(random_policy_files / "target.hdf5")
+    state, update = make_learner("iql", jax.random.PRNGKey(0), 11, 3, hidden=(32, 32), steps=300, cvae_lambda=0.0)
+    args = (state, update, src, np.ones(len(src), np.float32), tar, "hopper-gravity", Treatment("uniform"))
+    first = train_offline(*args, TrainConfig(steps=200, eval_every=100, eval_episodes=1), tmp_path, quiet=True)
+    second = train_offline(*args, TrainConfig(steps=300, eval_every=100, eval_episodes=1), tmp_path, quiet=True)
+    assert first["resumed_at"] == 0 and second["resumed_at"] == 200
+    assert [r["seconds"] for r in second["curve"]] == [10.0, 20.0, 27.0]
+
+
 def _rewrite_payload(ckpt, change) -> None:
     """Rewrite a checkpoint's payload through ``change`` (keeping its self-hash valid)."""
     import hashlib

@@ -327,3 +327,6 @@ def test_a_run_in_run_cache_commits_what_a_resume_needs(random_policy_files, pro
     again = _run(random_policy_files, profile, clone, name="long")
     assert again["curve"] == rec["curve"]
     assert (clone / "long" / "checkpoint.msgpack").stat().st_mtime_ns == ckpt, "the clone trained again"
+    assert "resumed" not in rec and again["resumed"]["at_step"] == profile.iql_steps  # the record says so
+    last = json.loads((repo / "run-cache" / "long" / "metrics.jsonl").read_text().splitlines()[-1])
+    assert again["resumed"]["train_seconds_all_sessions"] == last["seconds"] > 0

@@ -216,7 +216,9 @@ def train_offline(
     ``best_actor`` is the actor's parameters (NumPy) at the evaluation with the highest normalized
     score, ``best_step`` that evaluation's step (the first one on a tie); ``state`` is the final state.
     A run resumed from a checkpoint of an older dmc, which kept no best actor, has ``best_actor`` None
-    unless an evaluation after the resume beat the best before it.
+    unless an evaluation after the resume beat the best before it. ``resumed_at`` is the step the
+    checkpoint held (0 for a fresh run); each row's ``seconds`` is the training time up to it, summed
+    over every process that trained the run.
     """
     return train_offline_seeds([state], update, [source], [source_scores], [target], eval_domain, treatment, cfg,
                                out, quiet, None if on_eval is None else [on_eval], source_domain, n_real,
@@ -284,9 +286,11 @@ def train_offline_seeds(
     act = jax.jit(actor_action)
     probes = [action_probe(targets[i]) for i in range(n)]
     src_probe = action_probe(sources[0], n_real)
-    done = int(np.max(state.step))
+    done = resumed_at = int(np.max(state.step))
     bar = tqdm(total=cfg.steps, initial=done, disable=quiet, desc="train" if n == 1 else f"train x{n} seeds",
                unit="step")
+    # a row's "seconds" is the training time up to it, summed over the sessions a resumed run ran in
+    before = [c[-1].get("seconds", 0.0) if c else 0.0 for c in curves]
     t0 = time.time()
     while done < cfg.steps:
         state, metrics = run(state, src_all, tar_all)
@@ -303,7 +307,7 @@ def train_offline_seeds(
                 ev.update({f"source_{k}": v for k, v in ev_src.items()})
             ev["target_action_mse"] = probe_mse(probes[i], lambda o: act(s_i, o))
             ev["source_action_mse"] = probe_mse(src_probe, lambda o: act(s_i, o))
-            rows.append({"step": done, **ev, **m_i, "seconds": time.time() - t0})
+            rows.append({"step": done, **ev, **m_i, "seconds": before[i] + time.time() - t0})
             curves[i].append(rows[-1])
             if eval_domain is not None and ev["normalized"] > best_score[i]:  # ties keep the earlier actor
                 best_score[i] = ev["normalized"]
@@ -323,11 +327,11 @@ def train_offline_seeds(
         s_i = jax.tree.map(lambda x: x[i], state) if vmapped else state
         if eval_domain is None:  # no simulator: nothing to score, no best actor
             results.append({"normalized_score": None, "curve": curves[i], "state": s_i, "best_actor": None,
-                            "best_step": None})
+                            "best_step": None, "resumed_at": resumed_at})
             continue
         scores = [row["normalized"] for row in curves[i]]
         best_step = next(row["step"] for row in curves[i] if row["normalized"] == max(scores))
         results.append({"normalized_score": {"last": scores[-1], "best": max(scores)}, "curve": curves[i],
                         "state": s_i, "best_actor": None if best[i] is None else best[i]["actor"],
-                        "best_step": best_step})
+                        "best_step": best_step, "resumed_at": resumed_at})
     return results
