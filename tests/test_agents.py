@@ -134,6 +134,56 @@ def _seed_setups(n_seeds: int, steps: int = 200):
     return src, tar, states, scores, make_update(cfg, model)
 
 
+def test_the_behaviour_prior_is_kept_once_beside_the_checkpoint_and_a_resume_uses_it(tmp_path):
+    """The constant CVAE prior is half a DmC state: it goes to prior.msgpack once (not into every
+    checkpoint), and a resume, also one whose prior stage was made again in other bytes, trains on
+    bitwise as an uninterrupted run; an older checkpoint with its prior inline still resumes."""
+    from dmc import checkpoint
+    from dmc.errors import DmcError
+    from dmc.train.loop import PRIOR_FILE, TRAIN_FORMAT, _load
+
+    src, tar, states, scores, update = _seed_setups(2, steps=300)
+    state, other = states[0], states[1]  # other: the same learner with another seed's prior
+
+    def run(out, n, start=state):
+        return train_offline(start, update, src, scores[0], tar, "hopper-gravity", Treatment("dmc"),
+                             TrainConfig(steps=n, eval_every=100, eval_episodes=1), tmp_path / out, quiet=True)
+
+    full = run("full", 300)
+    folder = tmp_path / "full"
+    blob = checkpoint.read(folder / "checkpoint.msgpack", TRAIN_FORMAT, "test")
+    assert set(blob["state"]["prior"]) == {"file", "sha256"}  # a reference, not the parameters
+    prior_file = checkpoint.read(folder / PRIOR_FILE, "dmc-train-prior/1", "test")
+    for a, b in zip(jax.tree.leaves(prior_file), jax.tree.leaves(state.prior), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+    def same(a_state, b_state):
+        for a, b in zip(jax.tree.leaves(a_state), jax.tree.leaves(b_state), strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+    # stopped at 100 steps; the prior file is written at the first checkpoint and not rewritten after
+    run("cut", 100)
+    written = (tmp_path / "cut" / PRIOR_FILE).stat().st_mtime_ns
+    same(run("cut", 300)["state"], full["state"])
+    assert (tmp_path / "cut" / PRIOR_FILE).stat().st_mtime_ns == written
+    # resumed where the prior stage came out different: the run goes on with the prior it started with
+    run("moved", 100)
+    same(run("moved", 300, start=other)["state"], full["state"])
+    # ... which it cannot do without its prior file: an error that names the file
+    run("lost", 100)
+    (tmp_path / "lost" / PRIOR_FILE).unlink()
+    with pytest.raises(DmcError, match=PRIOR_FILE):
+        _load(tmp_path / "lost" / "checkpoint.msgpack", other, vmapped=False)
+    # an older dmc's checkpoint, the prior inline, resumes as before
+    run("old", 100)
+    ckpt = tmp_path / "old" / "checkpoint.msgpack"
+    blob = checkpoint.read(ckpt, TRAIN_FORMAT, "test")
+    blob["state"]["prior"] = prior_file
+    checkpoint.write(ckpt, blob, TRAIN_FORMAT)
+    (tmp_path / "old" / PRIOR_FILE).unlink()
+    same(run("old", 300, start=other)["state"], full["state"])
+
+
 def test_vmapped_seeds_match_separate_runs(tmp_path):
     from dmc.train import train_offline_seeds
 

@@ -314,6 +314,9 @@ def test_a_run_in_run_cache_commits_what_a_resume_needs(random_policy_files, pro
         return subprocess.run([git, *a], cwd=cwd, check=True, capture_output=True, text=True).stdout
 
     g("init", "-q")
+    # a DmC run keeps its behaviour prior beside the checkpoint (an IQL run here has none): committed too
+    not_ignored = subprocess.run([git, "check-ignore", "-q", "run-cache/long/prior.msgpack"], cwd=repo).returncode
+    assert not_ignored == 1, "prior.msgpack would not be committed"
     g("add", "run-cache")
     staged = set(g("diff", "--cached", "--name-only").split())
     for name in ("run.json", "checkpoint.msgpack", "metrics.jsonl", "result.json"):
