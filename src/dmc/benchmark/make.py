@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from dmc import __version__
-from dmc.benchmark.policies import WEIGHTS, load_policy, policy_revision, replay_sequence
+from dmc.benchmark.policies import WEIGHTS, load_policy, policy_revision, replay_revision, replay_sequence
 from dmc.benchmark.rollout import random_policy, rollout
 from dmc.data import concatenate, summarize, write_hdf5, write_npz
 from dmc.domains import get_domain
@@ -52,7 +52,7 @@ def default_path(domain: str, quality: str, seed: int, size: int | None, episode
 def weights_revision(domain: str, quality: str) -> int | None:
     """The card revision of the bundled policies ``quality`` rolls out, where they were re-picked
     (revision > 1); None for revision 1 or no policy (random), whose names and bytes stay as they were."""
-    rev = policy_revision(domain)
+    rev = replay_revision(domain) if quality_name(quality) == "medium-replay" else policy_revision(domain)
     return rev if rev > 1 and policies_needed(domain, quality) else None
 
 

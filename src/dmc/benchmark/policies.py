@@ -75,8 +75,20 @@ def load_policy(domain: str, which: str) -> NumpyActor:
 
 
 def replay_sequence(domain: str) -> list[str]:
+    """The bundled replay_NN checkpoints a medium-replay dataset rolls out, in training order: those up
+    to the medium's step (D4RL's medium-replay is the buffer of a run trained up to the medium
+    level). A re-picked medium can come before the last exported replay_NN (walker2d: medium 320k,
+    replay_09 360k), which is then left out."""
     d = get_domain(domain)
-    return sorted(p.stem for p in (WEIGHTS / d.key).glob("replay_*.safetensors"))
+    names = sorted(p.stem for p in (WEIGHTS / d.key).glob("replay_*.safetensors"))
+    card = WEIGHTS / d.key / "card.json"
+    if not card.exists():
+        return names
+    steps = json.loads(card.read_text()).get("checkpoints", {})
+    medium = steps.get("medium", {}).get("step")
+    if medium is None:
+        return names
+    return [n for n in names if steps.get(n, {}).get("step", -1) <= medium]
 
 
 def read_card(domain: str) -> dict:
@@ -164,6 +176,14 @@ def policy_revision(domain: str) -> int:
     return int(json.loads(path.read_text()).get("revision", 1)) if path.exists() else 1
 
 
+def replay_revision(domain: str) -> int:
+    """The card's ``replay_revision`` (its ``revision`` when absent): bumped when the medium-replay
+    sequence changes while the weights do not, so that only medium-replay datasets get new cache names."""
+    path = WEIGHTS / get_domain(domain).key / "card.json"
+    card = json.loads(path.read_text()) if path.exists() else {}
+    return int(card.get("replay_revision", card.get("revision", 1)))
+
+
 def repick_medium(domain: str, medium_return: float, dest: "str | Path | None" = None) -> dict:
     """Re-pick a bundled medium among the checkpoints a card kept, by D4RL's medium level.
 
@@ -187,7 +207,10 @@ def repick_medium(domain: str, medium_return: float, dest: "str | Path | None" =
     with atomic_path(folder / "medium.safetensors") as tmp:
         save_file(tensors, str(tmp))
     card["checkpoints"]["medium"] = {k: new[k] for k in ("step", "return_mean", "return_std")}
-    card.update(revision=int(card.get("revision", 1)) + 1, medium_in_band=picks["medium_in_band"],
+    revision = int(card.get("revision", 1)) + 1
+    if "replay_revision" in card:  # the medium-replay sequence may be trimmed anew: a name of its own again
+        card["replay_revision"] = max(int(card["replay_revision"]) + 1, revision)
+    card.update(revision=revision, medium_in_band=picks["medium_in_band"],
                 medium_target=picks["medium_target"],
                 medium_rule=picks["medium_rule"] + " among the card's kept checkpoints (repick_medium)",
                 medium_before={**old, "rule": card.get("medium_rule", "40% of the expert")})
