@@ -10,6 +10,7 @@ uninterrupted run gives, because the chunk boundaries and the key stream are the
 
 from __future__ import annotations
 
+import hashlib
 import json
 import sys
 import time
@@ -110,8 +111,6 @@ PRIOR_FILE = "prior.msgpack"  # beside the checkpoint: the behaviour prior the r
 
 
 def _payload_sha(tree) -> str:
-    import hashlib
-
     return hashlib.sha256(serialization.msgpack_serialize(tree)).hexdigest()
 
 
@@ -119,7 +118,7 @@ def _split_prior(path: Path, state_dict: dict) -> dict:
     """The state dict with the behaviour prior replaced by a reference to ``PRIOR_FILE``.
 
     The prior is a constant of the run (the target-behaviour CVAE, Eq. 11), yet it is as large as the
-    rest of a DmC state: written into every checkpoint it doubled the file (8.9 MiB, over what a
+    rest of a DmC state: written into every checkpoint it doubled the file (walker2d: 8.7 MiB, over what a
     committed run folder should hold) and every commit of a run in run-cache/. It is written once, and
     again only if it changed; the checkpoint keeps its sha256, so a resume uses exactly that prior."""
     prior = state_dict.get("prior")
