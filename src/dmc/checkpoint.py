@@ -21,6 +21,12 @@ from dmc.errors import DmcError
 from dmc.paths import atomic_path
 
 
+def tree_sha256(tree) -> str:
+    """The sha256 of ``tree``'s payload: what ``write`` stores as the file's "sha256", so two trees
+    with equal hashes are written as the same bytes (a file can be compared without rewriting it)."""
+    return hashlib.sha256(serialization.msgpack_serialize(tree)).hexdigest()
+
+
 def write(path: "str | os.PathLike", tree: dict, kind: str) -> Path:
     """Write ``tree`` (msgpack-serialisable: dicts, lists, numbers, strings, bytes, arrays) as a
     checkpoint of ``kind``; returns the path."""

@@ -10,7 +10,6 @@ uninterrupted run gives, because the chunk boundaries and the key stream are the
 
 from __future__ import annotations
 
-import hashlib
 import json
 import sys
 import time
@@ -110,10 +109,6 @@ PRIOR_FORMAT = "dmc-train-prior/1"
 PRIOR_FILE = "prior.msgpack"  # beside the checkpoint: the behaviour prior the run trains with
 
 
-def _payload_sha(tree) -> str:
-    return hashlib.sha256(serialization.msgpack_serialize(tree)).hexdigest()
-
-
 def _split_prior(path: Path, state_dict: dict) -> dict:
     """The state dict with the behaviour prior replaced by a reference to ``PRIOR_FILE``.
 
@@ -124,10 +119,10 @@ def _split_prior(path: Path, state_dict: dict) -> dict:
     prior = state_dict.get("prior")
     if not prior:  # None (no prior) or an empty subtree: nothing worth a file
         return state_dict
-    digest = _payload_sha(prior)
+    digest = checkpoint.tree_sha256(prior)
     ppath = path.with_name(PRIOR_FILE)
     try:
-        same = _payload_sha(checkpoint.read(ppath, PRIOR_FORMAT, "behaviour prior")) == digest
+        same = checkpoint.tree_sha256(checkpoint.read(ppath, PRIOR_FORMAT, "behaviour prior")) == digest
     except DmcError:  # none yet, or a damaged one: (re)write it
         same = False
     if not same:
@@ -144,13 +139,13 @@ def _join_prior(path: Path, state_dict: dict, template) -> dict:
     if not (isinstance(ref, dict) and set(ref) == {"file", "sha256"}):
         return state_dict
     own = serialization.to_state_dict(jax.device_get(getattr(template, "prior", None)))
-    if own and _payload_sha(own) == ref["sha256"]:
+    if own and checkpoint.tree_sha256(own) == ref["sha256"]:
         return {**state_dict, "prior": own}
     ppath = path.with_name(str(ref["file"]))
     prior = checkpoint.read(ppath, PRIOR_FORMAT, f"behaviour prior of {path.name}")
-    if _payload_sha(prior) != ref["sha256"]:
+    if checkpoint.tree_sha256(prior) != ref["sha256"]:
         raise DmcError(f"{ppath}: not the behaviour prior {path} was trained with "
-                       f"(sha256 {_payload_sha(prior)[:12]}…, the checkpoint expects {str(ref['sha256'])[:12]}…)")
+                       f"(sha256 {checkpoint.tree_sha256(prior)[:12]}…, the checkpoint expects {str(ref['sha256'])[:12]}…)")
     return {**state_dict, "prior": prior}
 
 
