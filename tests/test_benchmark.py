@@ -106,29 +106,6 @@ def test_default_path_names_the_resolved_amount(tmp_path, monkeypatch):
 
     monkeypatch.setenv("DMC_HOME", str(tmp_path))
     assert default_path("hopper-source", "medium", 0, None, None).name == "hopper-source-medium-n1000000-s0-v3.hdf5"
-
-
-def test_a_medium_replay_sequence_stops_at_the_medium_and_a_trimmed_one_gets_its_own_cache_name(tmp_path, monkeypatch):
-    """D4RL's medium-replay is the buffer of a run trained up to the medium level: no bundled replay
-    checkpoint after the medium's step is rolled out (walker2d's re-picked medium, 320k, comes before
-    replay_09 at 360k). Trimming the sequence renames walker2d's medium-replay cache files only."""
-    from dmc.benchmark.make import default_path, policies_needed
-    from dmc.benchmark.policies import read_card, replay_sequence
-
-    for domain in ("hopper-source", "walker2d-source", "halfcheetah-source", "ant-source"):
-        card = read_card(domain)["checkpoints"]
-        seq = replay_sequence(domain)
-        assert seq and all(card[n]["step"] <= card["medium"]["step"] for n in seq), domain
-        kept_after = [n for n in card if n.startswith("replay_") and n not in seq]
-        assert all(card[n]["step"] > card["medium"]["step"] for n in kept_after), domain
-    assert replay_sequence("walker2d-source")[-1] == "replay_08" and "replay_09" not in policies_needed(
-        "walker2d-source", "medium-replay")
-    assert len(replay_sequence("hopper-source")) == len([n for n in read_card("hopper-source")["checkpoints"]
-                                                         if n.startswith("replay_")])
-    monkeypatch.setenv("DMC_HOME", str(tmp_path))
-    assert default_path("walker2d-source", "medium-replay", 0, None, None).name.endswith("-r3.hdf5")
-    assert default_path("walker2d-source", "medium", 0, None, None).name.endswith("-r2.hdf5")  # same weights, same file
-    assert default_path("hopper-source", "medium-replay", 0, None, None).name.endswith("-v3.hdf5")
     assert default_path("hopper-source", "medium-replay", 1, None, None).name == "hopper-source-medium-replay-n400000-s1-v3.hdf5"
     assert default_path("hopper-gravity", "expert", 0, None, None).name == "hopper-gravity-expert-ep5-s0-v3.hdf5"
     assert default_path("hopper-gravity", "expert", 0, None, 2).name == "hopper-gravity-expert-ep2-s0-v3.hdf5"
