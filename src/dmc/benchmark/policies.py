@@ -81,14 +81,17 @@ def replay_sequence(domain: str) -> list[str]:
     replay_09 360k), which is then left out."""
     d = get_domain(domain)
     names = sorted(p.stem for p in (WEIGHTS / d.key).glob("replay_*.safetensors"))
-    card = WEIGHTS / d.key / "card.json"
-    if not card.exists():
-        return names
-    steps = json.loads(card.read_text()).get("checkpoints", {})
+    steps = _card_or_empty(domain).get("checkpoints", {})
     medium = steps.get("medium", {}).get("step")
     if medium is None:
         return names
     return [n for n in names if steps.get(n, {}).get("step", -1) <= medium]
+
+
+def _card_or_empty(domain: str) -> dict:
+    """The domain's policy card, or {} where it has none (a domain without bundled policies)."""
+    path = WEIGHTS / get_domain(domain).key / "card.json"
+    return json.loads(path.read_text()) if path.exists() else {}
 
 
 def read_card(domain: str) -> dict:
@@ -172,15 +175,13 @@ def export_policies(run_dir: "str | Path", domain: str, dest: "str | Path | None
 def policy_revision(domain: str) -> int:
     """The card's ``revision`` (1 when absent): bumped when a domain's bundled weights change, so that
     datasets cached under the old weights are not reused (``dmc.benchmark.make.default_path``)."""
-    path = WEIGHTS / get_domain(domain).key / "card.json"
-    return int(json.loads(path.read_text()).get("revision", 1)) if path.exists() else 1
+    return int(_card_or_empty(domain).get("revision", 1))
 
 
 def replay_revision(domain: str) -> int:
     """The card's ``replay_revision`` (its ``revision`` when absent): bumped when the medium-replay
     sequence changes while the weights do not, so that only medium-replay datasets get new cache names."""
-    path = WEIGHTS / get_domain(domain).key / "card.json"
-    card = json.loads(path.read_text()) if path.exists() else {}
+    card = _card_or_empty(domain)
     return int(card.get("replay_revision", card.get("revision", 1)))
 
 
