@@ -38,6 +38,30 @@ def test_a_tiny_iql_run_beats_the_random_policy(files, tmp_path):
     assert set(saved["stage_seconds"]) >= {"datasets", "scores", "prior", "train"}
 
 
+def test_an_evaluation_counts_each_episodes_length_and_whether_it_fell():
+    """Length and falls tell standing still from walking and falling at the same score (walker2d)."""
+    from dmc.domains import make_env
+
+    def push(o):  # full torque on every joint: the hopper throws itself over within a few dozen steps
+        return np.ones((len(o), 3), np.float32)
+
+    ev = evaluate_policy("hopper-gravity", push, 3, max_episode_steps=1000)
+    lengths = []
+    for i in range(3):  # the same episodes one at a time, by hand
+        env, n, term = make_env("hopper-gravity"), 0, False
+        env.reset(seed=100_000 + i)
+        while not term and n < 1000:
+            _, _, term, trunc, _ = env.step(np.ones(3, np.float32))
+            n += 1
+            term = term or trunc
+        lengths.append(n)
+        env.close()
+    assert ev["falls"] == 3 and ev["length_mean"] == np.mean(lengths) and max(lengths) < 1000
+    # cut by the time limit before it can fall: full length, no falls
+    short = evaluate_policy("hopper-gravity", push, 2, max_episode_steps=3)
+    assert (short["falls"], short["length_mean"]) == (0, 3.0)
+
+
 def _tiny_dmc_args(src, tar, runs, *extra, eval_every: int) -> list[str]:
     """``dmc run`` arguments for a tiny DmC run of hopper-gravity-m-m on the given files."""
     sets = ["iql_steps=300", f"eval_every={eval_every}", "eval_episodes=1", "hidden=32,32", "cvae_steps=50",

@@ -109,6 +109,7 @@ def test_dmc_eval_of_the_run_folder_reproduces_the_records_evaluations(done, cap
     last = rec["curve"][-1]
     out = _eval_json(capsys, folder, "--domain", "hopper-gravity", "--episodes", 2)
     assert (out["normalized"], out["return_mean"]) == (last["normalized"], last["return_mean"])
+    assert (out["length_mean"], out["falls"]) == (last["length_mean"], last["falls"])  # the record keeps both
     assert (out["which"], out["step"], out["seed"]) == ("final", 200, 100_000)
     best = _eval_json(capsys, folder, "--domain", "hopper-gravity", "--episodes", 2, "--best")
     assert best["normalized"] == rec["normalized_score"]["best"] and best["which"] == "best"
@@ -119,6 +120,7 @@ def test_dmc_eval_of_the_run_folder_reproduces_the_records_evaluations(done, cap
     assert main(["eval", str(folder), "--episodes", "2"]) == 0  # the text form, the card's domain
     text = capsys.readouterr().out
     assert "hopper-gravity" in text and f"normalized score {last['normalized']:.1f}" in text
+    assert f"{last['falls']} of 2 fell" in text
 
 
 def test_bad_policy_files_are_clean_errors_naming_the_file(done, tmp_path, capsys):
@@ -383,3 +385,24 @@ def test_obs_norm_trains_on_normalised_data_and_the_export_normalises_raw_observ
     bad = {**card, "obs_norm": {**card["obs_norm"], "std": [0.0] * 11}}
     with pytest.raises(DmcError, match="obs_norm is not a valid normaliser"):
         Policy(folder / POLICY_FILE, load_file(str(folder / POLICY_FILE)), bad, "final")
+
+
+def test_the_eval_noise_report_reproduces_the_record_then_evaluates_longer(done, tmp_path):
+    """bench/eval_noise_report.py: the record's episodes give the record back; more give a standard error."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    import eval_noise_report
+
+    rec, folder, _ = done
+    out = tmp_path / "noise.json"
+    assert eval_noise_report.main([str(folder), "--episodes", "5", "--out", str(out)]) == 0
+    row = json.loads(out.read_text())["rows"][0]
+    assert row["record"] == rec["curve"][-1]["normalized"] and row["reproduces_record"]
+    assert row["again"]["episodes"] == rec["budgets"]["eval_episodes"] and row["many"]["episodes"] == 5
+    five = dmc.policy.evaluate(folder, episodes=5)
+    assert row["many"]["se"] == pytest.approx(five["normalized_std"] / 5 ** 0.5)
+    assert row["many"]["length_mean"] == five["length_mean"]
+    best = eval_noise_report.report(folder, 5, best=True)
+    assert best["record"] == rec["normalized_score"]["best"] and best["reproduces_record"]

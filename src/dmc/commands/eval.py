@@ -38,7 +38,8 @@ def eval_cmd(args) -> int:
     print(f"{result['policy']} ({result['which'] or 'policy'}{step}) in {result['domain']}, "
           f"{result['episodes']} episode{'s' if result['episodes'] > 1 else ''} from seed {result['seed']}:")
     print(f"return {result['return_mean']:.1f} ± {result['return_std']:.1f}, "
-          f"normalized score {result['normalized']:.1f} ± {result['normalized_std']:.1f}")
+          f"normalized score {result['normalized']:.1f} ± {result['normalized_std']:.1f}; "
+          f"mean length {result['length_mean']:.0f} steps, {result['falls']} of {result['episodes']} fell")
     if args.video:
         v = result["video"]
         print(f"video: {v['video']} ({v['frames']} frames at {v['fps']} fps, episode return {v['return']:.1f})")

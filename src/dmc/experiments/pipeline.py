@@ -380,7 +380,8 @@ def _record(t: Task, a: Algo, p: RunProfile, data: dict, prep: dict, res: dict, 
                         "diffusion_estimator": a.diffusion_estimator, "prior_trained": a.prior_trained},
         "normalized_score": res["normalized_score"],
         "curve": [{k: r[k] for k in ("step", "normalized", "return_mean", "source_normalized",
-                                     "source_return_mean", "target_action_mse") if k in r}
+                                     "source_return_mean", "length_mean", "falls",
+                                     "target_action_mse") if k in r}
                   for r in res["curve"]],
         "score_histograms": score_histograms(prep["scores"], prep["synth_scores"], a.estimator),
         "stage_seconds": seconds, "inputs": prep["hashes"], "source_file": str(data["src_path"]),

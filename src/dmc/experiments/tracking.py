@@ -54,7 +54,8 @@ def _wandb_id(name: str) -> str:
 
 
 def _is_eval(key: str) -> bool:
-    """Evaluation scalars (returns in either simulator, action distances to the data) vs the chunk's
-    training means."""
-    return key.removeprefix("source_") in ("normalized", "normalized_std", "return_mean", "return_std") \
+    """Evaluation scalars (returns, episode lengths and falls in either simulator, action distances to
+    the data) vs the chunk's training means."""
+    return key.removeprefix("source_") in ("normalized", "normalized_std", "return_mean", "return_std",
+                                           "length_mean", "falls") \
         or key.endswith("_action_mse")
