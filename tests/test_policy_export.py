@@ -406,3 +406,26 @@ def test_the_eval_noise_report_reproduces_the_record_then_evaluates_longer(done,
     assert row["many"]["length_mean"] == five["length_mean"]
     best = eval_noise_report.report(folder, 5, best=True)
     assert best["record"] == rec["normalized_score"]["best"] and best["reproduces_record"]
+
+
+def test_a_final_evaluation_scores_the_final_and_best_policy_with_more_episodes(random_policy_files, profile,
+                                                                                tmp_path):
+    """final_eval_episodes: the record's last and best again over many episodes, with a standard error;
+    evaluation only, so it neither renames the profile nor stops a run folder from resuming."""
+    longer = get_run_profile(profile, final_eval_episodes=4)
+    assert longer.name == profile.name  # not part of the name: the same run's records
+    first = _run(random_policy_files, profile, tmp_path)
+    folder = tmp_path / f"hopper-gravity-m-m-iql-{profile.name}-s0"
+    assert "final_evaluation" not in first
+    (folder / "result.json").unlink()  # as if cut after its last checkpoint: the rerun resumes it
+    rec = _run(random_policy_files, longer, tmp_path)
+    assert rec["resumed"]["at_step"] == 200 and rec["curve"] == first["curve"]
+    fe = rec["final_evaluation"]
+    final = dmc.policy.evaluate(folder, episodes=4)
+    best = dmc.policy.evaluate(folder / BEST_FILE, episodes=4)
+    assert fe["episodes"] == 4 and fe["final"]["step"] == 200 and fe["final"]["normalized"] == final["normalized"]
+    assert fe["final"]["se"] == pytest.approx(final["normalized_std"] / 2)
+    assert (fe["final"]["length_mean"], fe["final"]["falls"]) == (final["length_mean"], final["falls"])
+    assert fe["best"]["normalized"] == best["normalized"] and fe["best"]["step"] in (100, 200)
+    with pytest.raises(DmcError, match="final_eval_episodes"):
+        get_run_profile(profile, final_eval_episodes=1)

@@ -74,7 +74,7 @@ def run_cmd(args) -> int:
                     target_dir=args.target_dir)]
     keys = ("task", "algo", "seed", "profile", "normalized_score", "stage_seconds")
     if args.json:
-        summaries = [{k: rec[k] for k in keys} for rec in recs]
+        summaries = [{k: rec[k] for k in (*keys, "final_evaluation") if k in rec} for rec in recs]
         print_json(summaries if args.seeds else summaries[0])
         return 0
     for rec in recs:
@@ -87,5 +87,10 @@ def run_cmd(args) -> int:
         else:
             print(f"\n{rec['task']} {rec['algo']} seed {rec['seed']} ({rec['profile']}): "
                   f"normalized score last {ns['last']:.1f}, best {ns['best']:.1f}")
+            fe = rec.get("final_evaluation")
+            if fe:  # the same two policies without the noise of a few episodes
+                print(f"over {fe['episodes']} episodes: " + ", ".join(
+                    f"{w} (step {fe[w]['step']}) {fe[w]['normalized']:.1f} ± {fe[w]['se']:.1f}, "
+                    f"{fe[w]['falls']} fell" for w in ("final", "best") if w in fe))
         print("stage seconds: " + ", ".join(f"{k} {v:.1f}" for k, v in rec["stage_seconds"].items()))
     return 0

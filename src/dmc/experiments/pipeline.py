@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import math
 import shutil
 import sys
 import time
@@ -399,6 +400,8 @@ def _record(t: Task, a: Algo, p: RunProfile, data: dict, prep: dict, res: dict, 
         card["obs_norm"] = prep["obs_norm"].to_dict()
     export_policy(out, res["state"].actor.params, card, best_params=res.get("best_actor"),
                   no_best_note=NO_SIMULATOR if isinstance(t, DataTask) else None)
+    if p.final_eval_episodes and not isinstance(t, DataTask):
+        record["final_evaluation"] = final_evaluation(out, p.final_eval_episodes)
     # metrics first, each file whole or absent: result.json marks a finished run (sweeps skip it)
     write_text_atomic(out / "metrics.jsonl", "".join(json.dumps(row) + "\n" for row in res["curve"]))
     write_text_atomic(out / "result.json", json.dumps(record, indent=2))
@@ -407,6 +410,25 @@ def _record(t: Task, a: Algo, p: RunProfile, data: dict, prep: dict, res: dict, 
         (Path(publish) / p.name).mkdir(parents=True, exist_ok=True)
         write_text_atomic(Path(publish) / p.name / f"{name}.json", json.dumps(record, indent=2))
     return record
+
+
+def final_evaluation(out: Path, episodes: int) -> dict:
+    """The exported final and best policies, each with ``episodes`` episodes from the evaluation's starts
+    (the first ``eval_episodes`` of them are the training loop's): normalized mean, its standard error
+    over the episodes, mean length and falls. What a record's "last" and "best" are, without the noise
+    of a few episodes and, for "best", without the selection of the luckiest evaluation."""
+    from dmc.policy import BEST_FILE, POLICY_FILE, evaluate
+
+    result = {"episodes": episodes}
+    for which, file in (("final", POLICY_FILE), ("best", BEST_FILE)):
+        if not (out / file).exists():
+            continue
+        ev = evaluate(out / file, episodes=episodes)
+        result["seed"] = ev["seed"]
+        result[which] = {"step": ev["step"], "normalized": ev["normalized"],
+                         "se": ev["normalized_std"] / math.sqrt(episodes), "return_mean": ev["return_mean"],
+                         "length_mean": ev["length_mean"], "falls": ev["falls"]}
+    return result
 
 
 NO_SIMULATOR = "none: no simulator for this data (a run without --task); the curve holds offline diagnostics"
@@ -423,7 +445,7 @@ def _physics(t) -> str | None:
 
 def manifest(t: Task, a: Algo, p: RunProfile, seed: int, data: dict) -> dict:
     """What a run is made from (``run.json``): a run folder is resumed only by a run with the same."""
-    return {"task": t.name, "algo": a.name, "seed": seed, "profile": p.name, "budgets": p.budgets(),
+    return {"task": t.name, "algo": a.name, "seed": seed, "profile": p.name, "budgets": p.identity(),
             "physics": _physics(t),
             "inputs": {k: data["hashes"][k] for k in ("source", "target")},
             "treatment": asdict(treatment_for(a, p)), "learner": a.learner}

@@ -32,6 +32,10 @@ class RunProfile:
     iql_steps: int = 1_000_000
     eval_every: int = 5_000
     eval_episodes: int = 10
+    # after training, the final and the best-evaluated policy again with this many episodes (0: not):
+    # a 10-episode walker2d score has a standard error of several points, and the best of 30 such
+    # evaluations is mostly the top of that noise. Evaluation only: not part of a run's identity
+    final_eval_episodes: int = 0
     hidden: tuple[int, ...] = (256, 256)
     cvae_steps: int = 10_000
     cvae_hidden: int = 750
@@ -86,6 +90,10 @@ class RunProfile:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise DmcError(f"profile field {name} (--set {name}=N): expected an integer >= 1, got {v!r}")
+        v = self.final_eval_episodes
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0 or v == 1:
+            raise DmcError(f"profile field final_eval_episodes (--set final_eval_episodes=N): expected 0 (none) or "
+                           f"an integer >= 2 (a standard error needs two episodes), got {v!r}")
         if self.source_size is not None and (not isinstance(self.source_size, int) or self.source_size < 1):
             raise DmcError(f"profile field source_size (--set source_size=N): expected an integer >= 1, "
                            f"got {self.source_size!r}")
@@ -129,6 +137,16 @@ class RunProfile:
 
     def budgets(self) -> dict:
         return {k: v for k, v in dataclasses.asdict(self).items() if k != "name"}
+
+    def identity(self) -> dict:
+        """The budgets that make the run: all but the evaluation-only fields, which a resumed run may
+        change (``run.json`` keeps these, so a run folder resumes under another final evaluation)."""
+        return {k: v for k, v in self.budgets().items() if k not in EVAL_ONLY}
+
+
+# fields that change what is measured after training, not the training: not in a run's identity,
+# nor in the profile name's tag (a cpu run with 200 final episodes is still a cpu run)
+EVAL_ONLY = ("final_eval_episodes",)
 
 
 BATCH_KNOBS = ("batch_source", "batch_target")
@@ -200,14 +218,14 @@ PROFILES = {
     # cost 3.4x a 1-latent step on a core (bench/bench_learner_variants.py), so cpu takes 1.
     "cpu": RunProfile("cpu", diffusion="cpu", diffusion_overrides={"train_steps": 10_000, "num_samples": 100_000},
                       iql_steps=60_000, eval_every=5_000, eval_episodes=10, prior_samples=1,
-                      cvae_steps=10_000, classifier_steps=20_000, dynamics_steps=5_000),
+                      cvae_steps=10_000, classifier_steps=20_000, dynamics_steps=5_000, final_eval_episodes=100),
     # long: the cpu profile's stages (so its cached scores, diffusion samples and prior are reused)
     # with 300k learner steps, evaluated every 10k: about 1.5 h of training per DmC run on a core
     "long": RunProfile("long", diffusion="cpu", diffusion_overrides={"train_steps": 10_000, "num_samples": 100_000},
                        iql_steps=300_000, eval_every=10_000, eval_episodes=10, prior_samples=1,
-                       cvae_steps=10_000, classifier_steps=20_000, dynamics_steps=5_000),
+                       cvae_steps=10_000, classifier_steps=20_000, dynamics_steps=5_000, final_eval_episodes=100),
     "paper": RunProfile("paper", diffusion="paper", iql_steps=1_000_000, eval_every=5_000, eval_episodes=10,
-                        cvae_steps=10_000),
+                        cvae_steps=10_000, final_eval_episodes=100),
 }
 
 
@@ -224,7 +242,8 @@ def get_run_profile(name: "str | RunProfile", **overrides) -> RunProfile:
     bad = sorted(set(overrides) - {f.name for f in dataclasses.fields(RunProfile)})
     if bad:
         raise DmcError(f"unknown profile field(s) {', '.join(bad)}")
-    changed = {k: v for k, v in sorted(overrides.items()) if k != "name" and getattr(p, k) != v}
+    changed = {k: v for k, v in sorted(overrides.items())
+               if k != "name" and k not in EVAL_ONLY and getattr(p, k) != v}
     out = dataclasses.replace(p, **overrides)
     if changed:
         tag = hashlib.sha256(json.dumps(changed, sort_keys=True, default=list).encode()).hexdigest()[:6]
