@@ -54,6 +54,8 @@ def test_pick_checkpoints_takes_d4rls_medium_level_where_given():
 @pytest.fixture()
 def weights(sac_run, tmp_path, monkeypatch):
     monkeypatch.setattr(policies, "WEIGHTS", tmp_path / "weights")
+    # these weights are this process's: roll out here, not in a reference-kernel child (which loads the bundled ones)
+    monkeypatch.setenv("DMC_DATASET_KERNELS", "native")
     for domain in ("hopper-source", "hopper-gravity"):
         export_policies(sac_run, domain, dest=tmp_path / "weights" / domain)
     return tmp_path / "weights"

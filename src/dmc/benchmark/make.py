@@ -11,6 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from dmc import __version__
+from dmc.benchmark.kernels import cache_suffix, make_in_child, needs_child
 from dmc.benchmark.policies import WEIGHTS, load_policy, policy_revision, replay_revision, replay_sequence
 from dmc.benchmark.rollout import random_policy, rollout
 from dmc.data import concatenate, summarize, write_hdf5, write_npz
@@ -46,7 +47,8 @@ def default_path(domain: str, quality: str, seed: int, size: int | None, episode
     amount = f"n{size}" if size is not None else f"ep{episodes}"
     rev = weights_revision(domain, quality)
     weights = f"-r{rev}" if rev else ""
-    return dmc_home() / "datasets" / f"{domain}-{quality}-{amount}-s{seed}-{DATASET_VERSION}{weights}.hdf5"
+    kernels = cache_suffix()  # '' for the reference bytes; a native file on other kernels is named apart
+    return dmc_home() / "datasets" / f"{domain}-{quality}-{amount}-s{seed}-{DATASET_VERSION}{weights}{kernels}.hdf5"
 
 
 def weights_revision(domain: str, quality: str) -> int | None:
@@ -150,6 +152,8 @@ def make_dataset(domain: str, quality: str, size: int | None = None, episodes: i
 
     ``out`` ending in ``.hdf5``/``.h5`` gives a D4RL-format HDF5 file, ``.npz`` a NumPy archive
     (both read back by ``dmc.data.load``); any other name is refused before anything is collected.
+    The rollouts run on the reference OpenBLAS kernels (``dmc.benchmark.kernels``), so the same
+    arguments give the same bytes on every x86-64 machine; ``DMC_DATASET_KERNELS=native`` does not.
     """
     d = get_domain(domain)
     q = quality_name(quality)
@@ -158,6 +162,8 @@ def make_dataset(domain: str, quality: str, size: int | None = None, episodes: i
     size, episodes = resolve_amount(d.name, q, size, episodes)
     path = Path(out) if out is not None else default_path(d.name, q, seed, size, episodes)
     fmt = out_format(path)
+    if needs_child():  # this process is on other kernels than the reference: roll out where it is
+        return path, make_in_child(d.name, q, size, episodes, seed, path)
     data, policies = collect(d.name, q, size, episodes, seed)
     meta = {"policy": ",".join(policies), "domain": d.name, "quality": q, "seed": seed,
             "dmc_version": __version__, "dataset_version": DATASET_VERSION}
