@@ -306,3 +306,23 @@ def test_records_from_before_physics_existed_get_their_own_native_tables(tmp_pat
     runs, *_ = load_records([tmp_path / "r.jsonl"])
     rows = {(r["profile"], r["algo"]): r for r in summarize(runs)}
     assert rows["cpu@native", "iql"]["last_mean"] == 10.0 and rows["cpu", "iql"]["last_mean"] == 30.0
+
+
+def test_final_evaluations_over_many_episodes_get_their_own_table(tmp_path):
+    def fe(final, best):
+        return {"final_evaluation": {"episodes": 100, "seed": 100_000,
+                                     "final": {"step": 200, "normalized": final, "se": 2.0, "return_mean": 0.0,
+                                               "length_mean": 500.0, "falls": 40},
+                                     "best": {"step": 100, "normalized": best, "se": 4.0, "return_mean": 0.0,
+                                              "length_mean": 300.0, "falls": 70}}}
+
+    records = [rec(WALK, "dmc", 0, 30.0, best=50.0, **fe(32.0, 48.0)), rec(WALK, "dmc", 1, 20.0, best=40.0, **fe(28.0, 20.0)),
+               rec(WALK, "iql", 0, 40.0, best=45.0)]  # an older record without one: not in that table
+    written = write_report([jsonl(tmp_path / "r.jsonl", records)], tmp_path / "report")
+    md = Path(written["md"]).read_text()
+    rows = md_table(md, "## The final and best policies evaluated again over many episodes")
+    assert rows[0][:5] == ["Profile", "Task", "Algo", "Seeds", "Episodes"] and len(rows) == 2
+    assert rows[1] == ["cpu", WALK, "DmC", "0,1", "100", "25.0", "30.0 ± 2.0 [se 2.0, 500 steps]", "45.0",
+                       "34.0 ± 14.0 [se 4.0, 300 steps]"]
+    plain = write_report([jsonl(tmp_path / "p.jsonl", records[2:])], tmp_path / "plain")
+    assert "evaluated again over many episodes" not in Path(plain["md"]).read_text()

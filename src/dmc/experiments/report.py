@@ -644,6 +644,10 @@ def _markdown(tables, estimators, failed, runs, paths, figures, comparison=(), i
         lines += [f"### {_title(t)}", "", caption, ""]
         lines += _md_rows(header, body + ([[f"{total[0]}¹", *total[1:]]] if total else [])) + [""]
         lines += [f"¹ {footnote}", ""]
+    many = many_episode_rows(runs)
+    if many:
+        lines += [f"## {MANY_HEADING}", "", MANY_NOTE, ""]
+        lines += _md_rows(MANY_HEADER, [[_md_esc(c) for c in _many_cells(r)] for r in many]) + [""]
     if aggs:
         lines += [f"## {AGGREGATE_HEADING}", "", _aggregate_note(aggs), ""]
         for g in aggs:
@@ -669,6 +673,53 @@ def _markdown(tables, estimators, failed, runs, paths, figures, comparison=(), i
     if figures:
         lines += ["## Figures", "", *(f"- [{cap}]({p})" for _, cap, p in figures), ""]
     return "\n".join(lines)
+
+
+MANY_HEADING = "The final and best policies evaluated again over many episodes"
+MANY_NOTE = ("Runs whose record has a final evaluation (profile field final_eval_episodes): the exported final "
+             "policy and the best-evaluated one, each over that many episodes from the evaluation's starts. A cell is "
+             "the mean over seeds of each seed's many-episode score ± the std over seeds, then in brackets the mean "
+             "standard error of one seed's score over its episodes, and the mean episode length. 'best policy' is the "
+             "actor of the paper's metric scored without the noise that selected it.")
+MANY_HEADER = ["Profile", "Task", "Algo", "Seeds", "Episodes", "last (record)", "final policy", "best (record)",
+               "best policy"]
+
+
+def many_episode_rows(runs: list[dict]) -> list[dict]:
+    """One row per (profile, task, algo) with records that carry ``final_evaluation``, in table order:
+    the last and best of the record beside the same two policies over many episodes."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in runs:
+        if isinstance(r.get("final_evaluation"), dict) and "final" in r["final_evaluation"]:
+            groups.setdefault((r.get("profile", "unknown"), r["task"], r["algo"]), []).append(r)
+    order = sorted(groups, key=lambda k: (k[0], _shift_key(_task_info(k[1])["shift"]), _task_info(k[1])["order"],
+                                          _algo_key(k[2])))
+    rows = []
+    for key in order:
+        recs = sorted(groups[key], key=lambda r: _seed_key(r["seed"]))
+        row = {"profile": key[0], "task": key[1], "algo": key[2], "seeds": [r["seed"] for r in recs],
+               "episodes": sorted({int(r["final_evaluation"]["episodes"]) for r in recs})}
+        for v in VARIANTS:  # the record's own (10-episode) last and best, beside the policies' many-episode scores
+            row[f"record_{v}"] = [float(r["normalized_score"][v]) for r in recs]
+        for which in ("final", "best"):
+            evs = [r["final_evaluation"].get(which) for r in recs]
+            evs = [e for e in evs if e]
+            row[which] = None if not evs else {
+                "mean": float(np.mean([e["normalized"] for e in evs])), "std": float(np.std([e["normalized"] for e in evs])),
+                "se": float(np.mean([e["se"] for e in evs])), "length": float(np.mean([e["length_mean"] for e in evs])),
+                "n": len(evs)}
+        rows.append(row)
+    return rows
+
+
+def _many_cells(r: dict) -> list[str]:
+    def ev(e):
+        return "–" if e is None else f"{e['mean']:.1f} ± {e['std']:.1f} [se {e['se']:.1f}, {e['length']:.0f} steps]"
+
+    return [r["profile"], r["task"], DISPLAY.get(r["algo"], r["algo"]), ",".join(map(str, r["seeds"])),
+            "/".join(map(str, r["episodes"])), f"{np.mean(r['record_last']):.1f}", ev(r["final"]),
+            f"{np.mean(r['record_best']):.1f}",
+            ev(r["best"])]
 
 
 def _estimator_cells(r: dict) -> list[str]:
