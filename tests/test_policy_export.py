@@ -409,7 +409,7 @@ def test_the_eval_noise_report_reproduces_the_record_then_evaluates_longer(done,
 
 
 def test_a_final_evaluation_scores_the_final_and_best_policy_with_more_episodes(random_policy_files, profile,
-                                                                                tmp_path):
+                                                                                tmp_path, capsys):
     """final_eval_episodes: the record's last and best again over many episodes, with a standard error;
     evaluation only, so it neither renames the profile nor stops a run folder from resuming."""
     longer = get_run_profile(profile, final_eval_episodes=4)
@@ -429,3 +429,12 @@ def test_a_final_evaluation_scores_the_final_and_best_policy_with_more_episodes(
     assert fe["best"]["normalized"] == best["normalized"] and fe["best"]["step"] in (100, 200)
     with pytest.raises(DmcError, match="final_eval_episodes"):
         get_run_profile(profile, final_eval_episodes=1)
+    # the command line says it too (the finished folder again: no training, the record rewritten)
+    sets = ["iql_steps=200", "eval_every=100", "eval_episodes=2", "hidden=32,32", "cvae_steps=30", "cvae_hidden=32",
+            "final_eval_episodes=4"]
+    capsys.readouterr()
+    assert main(["run", "--task", "hopper-gravity-m-m", "--algo", "iql", "--profile", "demo", "--source",
+                 str(random_policy_files / "source.hdf5"), "--target", str(random_policy_files / "target.hdf5"),
+                 "--runs", str(tmp_path), "--quiet", *[x for kv in sets for x in ("--set", kv)]]) == 0
+    assert f"over 4 episodes: final (step 200) {fe['final']['normalized']:.1f} ± {fe['final']['se']:.1f}" \
+        in capsys.readouterr().out

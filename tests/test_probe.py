@@ -46,7 +46,8 @@ def _cases(src, tar, d, runs) -> list[tuple[str, list[str]]]:
     cases = [(f"run --set {kv}", run + ["--set", kv]) for kv in
              ("iql_steps=0", "eval_every=0", "eval_episodes=0", "hidden=0", "hidden=", "cvae_hidden=-1",
               "diffusion.width=0", "diffusion.train_steps=0", "diffusion.num_samples=-4", "nope=1", "iql_steps=abc",
-              "eval_every=70", "prior_lambda=-3", "actor_loss=huber", "synthetic_fraction=2")]
+              "eval_every=70", "prior_lambda=-3", "actor_loss=huber", "synthetic_fraction=2",
+              "final_eval_episodes=1", "final_eval_episodes=-2")]
     cases += [(f"run --name {n}", run + ["--name", n]) for n in ("../escape", "/tmp/abs", "a/b", ".hidden")]
     cases += [
         ("run --seed -1", run + ["--seed", "-1"]),
