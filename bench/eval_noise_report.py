@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from pathlib import Path
 
 
@@ -33,18 +32,18 @@ def recorded(run: Path, best: bool) -> tuple[float, int, int]:
 
 
 def summary(ev: dict) -> dict:
-    """The evaluation's mean, the standard error of that mean over its episodes, length and falls."""
-    n = ev["episodes"]
-    return {"episodes": n, "normalized": ev["normalized"], "se": ev["normalized_std"] / math.sqrt(n),
-            "length_mean": ev["length_mean"], "falls": ev["falls"]}
+    """The evaluation's episode count, mean with its standard error, return, length and falls."""
+    from dmc.evaluate import with_standard_error
+
+    return {"episodes": ev["episodes"], **with_standard_error(ev, ev["episodes"])}
 
 
 def report(run: Path, episodes: int, best: bool) -> dict:
-    from dmc.policy import evaluate
+    from dmc.policy import BEST_FILE, POLICY_FILE, evaluate
 
     score, step, rec_episodes = recorded(run, best)
-    again = evaluate(run / ("policy_best.safetensors" if best else "policy.safetensors"), episodes=rec_episodes)
-    many = evaluate(run / ("policy_best.safetensors" if best else "policy.safetensors"), episodes=episodes)
+    file = run / (BEST_FILE if best else POLICY_FILE)
+    again, many = evaluate(file, episodes=rec_episodes), evaluate(file, episodes=episodes)
     return {"run": run.name, "which": "best" if best else "final", "step": step, "domain": again["domain"],
             "record": score, "again": summary(again), "reproduces_record": again["normalized"] == score,
             "many": summary(many)}

@@ -48,3 +48,10 @@ def evaluate_policy(domain: str, act: Callable[[np.ndarray], np.ndarray], episod
             "normalized": float(normalized_score(d, mean)),
             "normalized_std": float(normalized_score(d, returns).std()),
             "length_mean": float(lengths.mean()), "falls": int(fell.sum())}
+
+
+def with_standard_error(ev: dict, episodes: int) -> dict:
+    """An evaluation's normalized mean with its standard error over the ``episodes``, and its return,
+    length and falls: how a record and bench/eval_noise_report.py state a many-episode score."""
+    return {"normalized": ev["normalized"], "se": ev["normalized_std"] / np.sqrt(episodes),
+            "return_mean": ev["return_mean"], "length_mean": ev["length_mean"], "falls": ev["falls"]}

@@ -19,6 +19,7 @@ the two never mix. Off x86-64, or without OpenBLAS under NumPy, there is no refe
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import platform
@@ -44,6 +45,7 @@ def mode() -> str:
     return value
 
 
+@functools.cache  # chosen when OpenBLAS loads, so one look-up per process (default_path asks at every call)
 def openblas_kernels() -> str | None:
     """The kernels NumPy's OpenBLAS runs in this process (e.g. 'Haswell', 'SkylakeX'); None without one."""
     import numpy  # noqa: F401  (OpenBLAS is loaded with NumPy; threadpoolctl lists what is loaded)

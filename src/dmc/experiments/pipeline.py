@@ -13,7 +13,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
-import math
 import shutil
 import sys
 import time
@@ -417,6 +416,7 @@ def final_evaluation(out: Path, episodes: int) -> dict:
     (the first ``eval_episodes`` of them are the training loop's): normalized mean, its standard error
     over the episodes, mean length and falls. What a record's "last" and "best" are, without the noise
     of a few episodes and, for "best", without the selection of the luckiest evaluation."""
+    from dmc.evaluate import with_standard_error
     from dmc.policy import BEST_FILE, POLICY_FILE, evaluate
 
     result = {"episodes": episodes}
@@ -425,9 +425,7 @@ def final_evaluation(out: Path, episodes: int) -> dict:
             continue
         ev = evaluate(out / file, episodes=episodes)
         result["seed"] = ev["seed"]
-        result[which] = {"step": ev["step"], "normalized": ev["normalized"],
-                         "se": ev["normalized_std"] / math.sqrt(episodes), "return_mean": ev["return_mean"],
-                         "length_mean": ev["length_mean"], "falls": ev["falls"]}
+        result[which] = {"step": ev["step"], **with_standard_error(ev, episodes)}
     return result
 
 

@@ -279,17 +279,21 @@ def _seed_key(seed) -> tuple:
     return (0, seed, "") if isinstance(seed, int) else (1, 0, str(seed))
 
 
-def summarize(runs: list[dict]) -> list[dict]:
-    """One row per (profile, task, algo), in table order: the seeds, and mean ± population std (ddof=0)
-    of the last and best normalized scores. These are the rows of results.csv."""
+def _groups(runs: list[dict]) -> list[tuple[tuple, list[dict]]]:
+    """The runs by (profile, task, algo), in table order, each group's records in seed order."""
     groups: dict[tuple, list[dict]] = {}
     for r in runs:
         groups.setdefault((r.get("profile", "unknown"), r["task"], r["algo"]), []).append(r)
     order = sorted(groups, key=lambda k: (k[0], _shift_key(_task_info(k[1])["shift"]), _task_info(k[1])["order"],
                                           _algo_key(k[2])))
+    return [(k, sorted(groups[k], key=lambda r: _seed_key(r["seed"]))) for k in order]
+
+
+def summarize(runs: list[dict]) -> list[dict]:
+    """One row per (profile, task, algo), in table order: the seeds, and mean ± population std (ddof=0)
+    of the last and best normalized scores. These are the rows of results.csv."""
     rows = []
-    for profile, task, algo in order:
-        recs = sorted(groups[profile, task, algo], key=lambda r: _seed_key(r["seed"]))
+    for (profile, task, algo), recs in _groups(runs):
         row = {"profile": profile, "task": task, "shift": _task_info(task)["shift"], "algo": algo,
                "n_seeds": len(recs), "seeds": ";".join(str(r["seed"]) for r in recs)}
         for v in VARIANTS:
@@ -688,15 +692,9 @@ MANY_HEADER = ["Profile", "Task", "Algo", "Seeds", "Episodes", "last (record)", 
 def many_episode_rows(runs: list[dict]) -> list[dict]:
     """One row per (profile, task, algo) with records that carry ``final_evaluation``, in table order:
     the last and best of the record beside the same two policies over many episodes."""
-    groups: dict[tuple, list[dict]] = {}
-    for r in runs:
-        if isinstance(r.get("final_evaluation"), dict) and "final" in r["final_evaluation"]:
-            groups.setdefault((r.get("profile", "unknown"), r["task"], r["algo"]), []).append(r)
-    order = sorted(groups, key=lambda k: (k[0], _shift_key(_task_info(k[1])["shift"]), _task_info(k[1])["order"],
-                                          _algo_key(k[2])))
     rows = []
-    for key in order:
-        recs = sorted(groups[key], key=lambda r: _seed_key(r["seed"]))
+    for key, recs in _groups([r for r in runs
+                              if isinstance(r.get("final_evaluation"), dict) and "final" in r["final_evaluation"]]):
         row = {"profile": key[0], "task": key[1], "algo": key[2], "seeds": [r["seed"] for r in recs],
                "episodes": sorted({int(r["final_evaluation"]["episodes"]) for r in recs})}
         for v in VARIANTS:  # the record's own (10-episode) last and best, beside the policies' many-episode scores
