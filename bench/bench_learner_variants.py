@@ -21,9 +21,9 @@ from bench_iql import random_batches  # bench/ is on sys.path when a bench scrip
 VARIANTS = {
     "landed (gaussian actor, 1-sample ELBO, filtered rows kept)":
         dict(iql={"actor_loss": "gaussian", "prior": "elbo"}, drop=False),
-    "official (mse actor, 10-latent prior, filtered rows dropped)": dict(iql={}, drop=True),
-    "official, prior_samples=1": dict(iql={"prior_samples": 1}, drop=True),
-    "official, no prior (lambda 0)": dict(iql={}, drop=True, lam=0.0),
+    "official (mse actor, 10-latent prior, filtered rows dropped)": dict(iql={"actor_loss": "mse"}, drop=True),
+    "official, prior_samples=1": dict(iql={"actor_loss": "mse", "prior_samples": 1}, drop=True),
+    "official, no prior (lambda 0)": dict(iql={"actor_loss": "mse"}, drop=True, lam=0.0),
 }
 
 

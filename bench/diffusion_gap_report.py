@@ -43,7 +43,7 @@ def rescore(source, synth, target, k, stats, rho_min):
     floor = 1e-6 * float(np.sqrt(np.var(xs, axis=0).sum()) or 1.0)
     nu_t = np.maximum(knn_distances(q, xt, k, cfg)[0][:, k - 1], floor)
     nu_s = np.maximum(knn_distances(q, xs, k, cfg)[0][:, k - 1], floor)
-    rho = np.log(nu_t) - np.log(nu_s)  # DmC Eq. 8
+    rho = np.log(nu_t) - np.log(nu_s)  # DmC Eq. 7
     return rho, 1.0 / (1.0 + np.maximum(rho - rho_min, 0.0))  # DmC's w on the source's scale
 
 

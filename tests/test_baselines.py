@@ -284,7 +284,7 @@ TINY = dict(iql_steps=200, eval_every=100, eval_episodes=1, cvae_steps=50, cvae_
                                  "steps_per_call": 50, "batch_size": 64, "sample_batch": 200})
 
 E2E = ["iql", "dara", "bosa", "srpo", "igdf", "otdf", "dmc", "dmc-k", "dmc-upsample-target", "dmc-no-guidance",
-       "dmc-classifier", "dmc-no-q-weight", "iql-target", "dmc-official", "bc-target"]
+       "dmc-classifier", "dmc-no-q-weight", "iql-target", "dmc-official", "bc-target", "dmc-robust"]
 
 
 @pytest.mark.parametrize("algo", E2E)

@@ -1,4 +1,4 @@
-"""The k-NN gap score: consistency (Eq. 7), self-exclusion, standardisation, errors, fast vs exact."""
+"""The k-NN gap score: consistency (Eq. 6), self-exclusion, standardisation, errors, fast vs exact."""
 
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ def test_kl_estimate_is_consistent_on_gaussians():
             p = rng.normal(size=(n, d))
             q = mu_q + np.sqrt(var_q) * rng.normal(size=(n // 2, d))
             res = knn_gap_arrays(p, q, k=5, standardize=False, exact=True, quiet=True)
-            est = kl_estimate(res.nu_target, res.nu_source, d, len(q))  # Eq. 7 with the d factor
+            est = kl_estimate(res.nu_target, res.nu_source, d, len(q))  # Eq. 6 with the d factor
             assert est == pytest.approx(res.extra["kl"])
             assert est == pytest.approx(d * res.rho.mean() + np.log(len(q) / (n - 1)))
             errs.append(est - truth)
@@ -61,7 +61,7 @@ def test_self_exclusion_without_duplicates():
         assert np.allclose(res.nu_source, brute_kth(xs, xs, k, True), rtol=1e-5)
         assert np.allclose(res.nu_target, brute_kth(xs, xt, k, False), rtol=1e-5)
         assert (res.nu_source > 1e-3).all()  # the point's own distance 0 is never its neighbour
-        assert np.allclose(res.rho, np.log(res.nu_target) - np.log(res.nu_source))  # Eq. 8, not squared
+        assert np.allclose(res.rho, np.log(res.nu_target) - np.log(res.nu_source))  # Eq. 7, not squared
 
 
 def test_duplicates_are_neighbours_but_not_the_point_itself():

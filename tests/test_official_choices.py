@@ -106,13 +106,15 @@ def test_learner_switches_are_validated_and_reachable_by_set():
         get_run_profile("demo", synthetic_fraction=1.5)
     with pytest.raises(DmcError, match="prior_lambda"):
         get_run_profile("demo", prior_lambda=-0.5)
-    o = parse_run_overrides(["actor_loss=gaussian", "prior_form=elbo", "drop_filtered=false",
-                             "synthetic_fraction=-1", "td_norm=joint", "prior_samples=3"])
+    o = parse_run_overrides(["actor_loss=mse", "actor_log_std=param", "prior_form=elbo", "drop_filtered=false",
+                             "synthetic_rule=uniform", "td_norm=joint", "prior_samples=3"])
     p = get_run_profile("cpu", **o)
-    assert p.name.startswith("cpu+") and p.iql_fields() == {"actor_loss": "gaussian", "prior": "elbo",
-                                                            "prior_samples": 3, "td_norm": "joint",
-                                                            "prior_states": "all"}
-    assert p.synthetic_share() is None and not p.drop_filtered
+    assert p.name.startswith("cpu+") and p.iql_fields() == {"actor_loss": "mse", "actor_log_std": "param",
+                                                            "prior": "elbo", "prior_samples": 3,
+                                                            "td_norm": "joint", "prior_states": "all"}
+    assert p.synthetic_share(1_000_000) is None and not p.drop_filtered
+    with pytest.raises(DmcError, match="synthetic_rule"):
+        get_run_profile("demo", synthetic_rule="half")
 
 
 def _random_batch(rng, n, obs_dim, act_dim, rew_scale=1.0):
@@ -142,7 +144,7 @@ def test_every_switch_changes_the_update():
         return jax.tree.leaves(new.actor.params), jax.tree.leaves(new.q.params), metrics
 
     base_a, base_q, base_m = actor_after()
-    for fields in ({"actor_loss": "gaussian"}, {"prior": "elbo"}, {"prior_states": "target"},
+    for fields in ({"actor_loss": "mse"}, {"prior": "elbo"}, {"prior_states": "target"},
                    {"actor_source_weight": 0.0}):
         a, _, _ = actor_after(**fields)
         assert any(not np.allclose(x, y) for x, y in zip(a, base_a)), fields
@@ -225,7 +227,10 @@ def test_dmc_official_and_dmc_share_one_diffusion_model_and_log_diagnostics(rand
     assert off["inputs"]["scores"] != ng["inputs"]["scores"]  # its own raw squared-L2 k-NN scores
     h_off, h_ng = off["score_histograms"], ng["score_histograms"]
     assert h_off["edges"] != h_ng["edges"]  # labels on the raw score scale
-    assert rec["treatment"]["drop_filtered"] and rec["budgets"]["actor_loss"] == "mse"
+    assert rec["treatment"]["drop_filtered"] and rec["budgets"]["actor_loss"] == "gaussian"
+    # dmc-official is the published learner: its MSE actor, the joint TD mean and 10 prior latents
+    assert off["budgets"]["actor_loss"] == "mse" and off["budgets"]["td_norm"] == "joint"
+    assert off["learner_config"]["prior_samples"] == 10 and off["profile"] == p.name
     row = json.loads((tmp_path / f"hopper-gravity-m-m-dmc-official-{p.name}-s0" / "metrics.jsonl").read_text()
                      .splitlines()[-1])
     assert {"source_normalized", "source_return_mean", "q_src", "q_tar", "v_src", "v_tar", "actor_std",

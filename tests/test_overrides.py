@@ -88,7 +88,7 @@ def test_a_learner_knob_reaches_the_learner_and_the_record(files, tmp_path, monk
     # the record stores the learner's whole resolved config, the defaults too
     cfg = rec["learner_config"]
     assert cfg["class"] == "IQLConfig" and cfg["expectile"] == 0.8 and cfg["beta"] == 3.0 and cfg["steps"] == 100
-    assert list(cfg["hidden"]) == list(TINY["hidden"]) and cfg["actor_loss"] == "mse"
+    assert list(cfg["hidden"]) == list(TINY["hidden"]) and cfg["actor_loss"] == "gaussian"
     manifest = json.loads(next(tmp_path.glob("*/run.json")).read_text())
     assert "0.8" in json.dumps(manifest)
 

@@ -28,10 +28,12 @@ def files(tmp_path_factory):
 
 def test_a_tiny_iql_run_beats_the_random_policy(files, tmp_path):
     src, tar = files
-    p = get_run_profile("demo", **TINY)
+    # the default actor (a Gaussian log-likelihood with a state-dependent log-std in [-20, 2]) starts slower
+    # than the MSE actor: 1.5 at 600 steps, 4.7 at 1200 (MSE: 7.4, 4.8), so this run takes 1200
+    p = get_run_profile("demo", **{**TINY, "iql_steps": 1200, "eval_every": 600})
     rec = run("hopper-gravity-m-m", "iql", p, 0, source=src, target=tar, runs_dir=tmp_path, quiet=True)
     rand = evaluate_policy("hopper-gravity", lambda o: random_policy(3)(o, np.random.default_rng(0)), 5)
-    # 600 steps of IQL already beat the random policy (3.1 vs 1.4 here; deterministic for a seed on CPU)
+    # 1200 steps of IQL beat the random policy (4.7 vs 1.3 here; deterministic for a seed on CPU)
     assert rec["normalized_score"]["best"] > rand["normalized"] + 1.0, (rec["normalized_score"], rand)
     saved = json.loads((tmp_path / f"hopper-gravity-m-m-iql-{p.name}-s0" / "result.json").read_text())
     assert saved["normalized_score"] == rec["normalized_score"] and len(saved["curve"]) == 2
@@ -102,9 +104,27 @@ def test_dmc_runs_every_stage_and_caches_them(files, tmp_path, capsys):
     np.testing.assert_array_equal(y, np.load(stage / "synthetic_scores.npy"))
 
 
+def test_stages_per_task_shares_the_stages_and_changes_no_number_of_seed_0(files, tmp_path, capsys):
+    """stages_per=task (the default): every seed of a task trains on seed 0's score file, synthetic set
+    and prior, and its seed-0 record equals the per-run (stages_per=run) seed-0 record, stage for stage."""
+    src, tar = files
+    recs = {}
+    for seed, per in ((0, "task"), (1, "task"), (0, "run")):
+        assert main(_tiny_dmc_args(src, tar, tmp_path, "--seed", str(seed), "--set", f"stages_per={per}",
+                                   eval_every=150)) == 0
+        profile = json.loads(capsys.readouterr().out)["profile"]
+        recs[seed, per] = json.loads((tmp_path / f"hopper-gravity-m-m-dmc-{profile}-s{seed}" / "result.json").read_text())
+    a, b, fresh = recs[0, "task"], recs[1, "task"], recs[0, "run"]
+    assert a["inputs"] == b["inputs"] and a["score_histograms"] == b["score_histograms"]  # one stage set per task
+    assert a["curve"] != b["curve"]  # the learner's own seed still differs
+    assert fresh["profile"] != a["profile"] and fresh["inputs"] == a["inputs"]
+    assert fresh["curve"] == a["curve"] and fresh["normalized_score"] == a["normalized_score"]
+
+
 def test_seeds_vmapped_in_one_process_write_one_record_each(files, tmp_path, capsys):
     src, tar = files
-    args = _tiny_dmc_args(src, tar, tmp_path, "--seeds", "0,1", "--publish", str(tmp_path / "pub"), eval_every=150)
+    args = _tiny_dmc_args(src, tar, tmp_path, "--seeds", "0,1", "--publish", str(tmp_path / "pub"),
+                          "--set", "stages_per=run", eval_every=150)
     assert main(args) == 0
     out = json.loads(capsys.readouterr().out)
     assert [r["seed"] for r in out] == [0, 1]
@@ -112,7 +132,7 @@ def test_seeds_vmapped_in_one_process_write_one_record_each(files, tmp_path, cap
     recs = [json.loads((tmp_path / f"hopper-gravity-m-m-dmc-{profile}-s{s}" / "result.json").read_text()) for s in (0, 1)]
     assert all(r["vmapped_seeds"] == [0, 1] and len(r["curve"]) == 2 for r in recs)
     assert all((tmp_path / "pub" / profile / f"hopper-gravity-m-m-dmc-{profile}-s{s}.json").exists() for s in (0, 1))
-    # each seed had its own diffusion samples (the stage is seeded), so the histograms of y differ
+    # stages_per=run: each seed had its own diffusion samples (the stage is seeded), so the histograms of y differ
     assert recs[0]["score_histograms"]["synthetic"] != recs[1]["score_histograms"]["synthetic"]
     assert (tmp_path / f"hopper-gravity-m-m-dmc-{profile}-seeds0-1" / "checkpoint.msgpack").exists()
     # rerunning resumes from the finished shared checkpoint: same records, no training

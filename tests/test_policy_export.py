@@ -68,7 +68,9 @@ def test_a_run_exports_its_final_and_best_actor_and_a_card(done):
     assert {k: card[k] for k in ("task", "algo", "profile", "seed")} == \
         {"task": "hopper-gravity-m-m", "algo": "iql", "profile": rec["profile"], "seed": 0}
     assert (card["obs_dim"], card["act_dim"], card["hidden"]) == (11, 3, [32, 32])
-    assert card["network"]["layers"] == [11, 32, 32, 3] and card["network"]["activation"] == "relu"
+    # the last layer holds the mean and the state-dependent log-std head: 2 x act_dim
+    assert card["network"]["layers"] == [11, 32, 32, 6] and card["network"]["activation"] == "relu"
+    assert card["network"]["log_std"] == "state"
     assert card["network"]["tanh_squash"] is True and card["obs_norm"] is None
     assert card["data"]["source_sha256"] == rec["inputs"]["source"]
     assert card["data"]["target_sha256"] == rec["inputs"]["target"]

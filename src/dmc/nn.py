@@ -121,3 +121,24 @@ def elbo(model: CVAE, params, obs, act, key, beta: float = 0.5):
     recon, mean, log_std = model.apply(params, obs, act, key)
     kl = 0.5 * (mean**2 + jnp.exp(2 * log_std) - 1.0 - 2 * log_std).sum(-1)
     return -((recon - act) ** 2).sum(-1) - beta * kl
+
+
+def torch_default_init(params, key):
+    """``params`` re-drawn as PyTorch's ``nn.Linear`` initialises them: kernel and bias each
+    U(-1/sqrt(fan_in), 1/sqrt(fan_in)) (kaiming_uniform with a = sqrt(5)). An untrained network in
+    this initialisation outputs near zero where Flax's (lecun-normal kernels, zero biases) does not:
+    what an untrained official prior pulls towards."""
+    from flax.traverse_util import flatten_dict, unflatten_dict
+
+    flat = flatten_dict(params)
+    layers = sorted({k[:-1] for k in flat if k[-1] == "kernel"})
+    keys = jax.random.split(key, 2 * max(len(layers), 1))
+    out = dict(flat)
+    for i, layer in enumerate(layers):
+        kernel = flat[(*layer, "kernel")]
+        bound = 1.0 / np.sqrt(kernel.shape[0])
+        out[(*layer, "kernel")] = jax.random.uniform(keys[2 * i], kernel.shape, kernel.dtype, -bound, bound)
+        if (*layer, "bias") in flat:
+            bias = flat[(*layer, "bias")]
+            out[(*layer, "bias")] = jax.random.uniform(keys[2 * i + 1], bias.shape, bias.dtype, -bound, bound)
+    return unflatten_dict(out)

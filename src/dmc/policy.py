@@ -9,8 +9,9 @@ Every finished ``dmc run`` writes into its run folder
 
 The tensors are the Flax parameters of ``dmc.agents.networks.GaussianActor`` flattened with ".":
 ``MLP_0.dense_<i>.kernel`` (in, out) and ``.bias``, ReLU between the layers, ``tanh`` on the last
-(the mean, already in [-1, 1]), and a state-independent ``log_std`` the deterministic action does
-not use. ``load_policy`` gives back ``obs -> tanh(mu(obs))``, the action the training loop evaluates.
+(the mean, already in [-1, 1]). The actor's log-std is either the last layer's second half
+(a state-dependent head; the last layer is then 2 x act_dim wide) or one state-independent
+``log_std`` tensor; the deterministic action uses neither. ``load_policy`` gives back ``obs -> tanh(mu(obs))``, the action the training loop evaluates.
 """
 
 from __future__ import annotations
@@ -42,11 +43,12 @@ _KERNEL = re.compile(r"MLP_0\.dense_(\d+)\.kernel")
 
 
 def _architecture(tensors: dict[str, np.ndarray], where: "str | Path") -> dict:
-    """obs_dim, act_dim, hidden and the network facts of a GaussianActor's tensors (DmcError if they are not one)."""
+    """obs_dim, act_dim, hidden, the log-std form and the network facts of a GaussianActor's tensors
+    (DmcError if they are not one)."""
     n = len([k for k in tensors if _KERNEL.fullmatch(k)])
-    expected = {f"MLP_0.dense_{i}.{w}" for i in range(n) for w in ("kernel", "bias")} | {"log_std"}
-    if n == 0 or set(tensors) != expected:
-        raise DmcError(f"{where}: not a dmc policy: expected the tensors MLP_0.dense_<i>.kernel/.bias and log_std "
+    layers = {f"MLP_0.dense_{i}.{w}" for i in range(n) for w in ("kernel", "bias")}
+    if n == 0 or set(tensors) not in (layers, layers | {"log_std"}):
+        raise DmcError(f"{where}: not a dmc policy: expected the tensors MLP_0.dense_<i>.kernel/.bias (and log_std) "
                        f"of a GaussianActor, got {', '.join(sorted(tensors)[:8]) or 'none'}")
     widths = []
     for i in range(n):
@@ -57,19 +59,27 @@ def _architecture(tensors: dict[str, np.ndarray], where: "str | Path") -> dict:
         if not widths:
             widths.append(k.shape[0])
         widths.append(k.shape[1])
-    if tensors["log_std"].shape != (widths[-1],):
+    form = "param" if "log_std" in tensors else "state"
+    if form == "param" and tensors["log_std"].shape != (widths[-1],):
         raise DmcError(f"{where}: not a dmc policy: log_std has shape {tensors['log_std'].shape}, "
                        f"expected ({widths[-1]},)")
+    if form == "state" and widths[-1] % 2:
+        raise DmcError(f"{where}: not a dmc policy: without a log_std tensor the last layer holds the mean and the "
+                       f"log-std (2 x act_dim outputs), but it has {widths[-1]}")
+    act_dim = widths[-1] if form == "param" else widths[-1] // 2
     bad = [k for k, v in tensors.items() if v.dtype.kind != "f" or not np.isfinite(v).all()]
     if bad:
         raise DmcError(f"{where}: tensor {bad[0]} is not finite floats (a damaged or diverged policy)")
-    return {"obs_dim": int(widths[0]), "act_dim": int(widths[-1]), "hidden": [int(w) for w in widths[1:-1]],
+    std = ("log_std (act_dim,), clipped to [-5, 2]: the sampling policy's state-independent std" if form == "param"
+           else "the last layer's outputs [act_dim:2 act_dim], clipped to [-20, 2]: the sampling policy's log-std")
+    return {"obs_dim": int(widths[0]), "act_dim": int(act_dim), "hidden": [int(w) for w in widths[1:-1]],
+            "log_std": form,
             "network": {"module": "dmc.agents.networks.GaussianActor", "layers": [int(w) for w in widths],
-                        "activation": "relu", "tanh_squash": True, "layer_norm": False,
-                        "tensors": "MLP_0.dense_<i>.kernel (in, out) and .bias: y = x @ kernel + bias; "
-                                   "log_std (act_dim,)",
-                        "action": "tanh(mu(obs)) (deterministic; log_std, clipped to [-5, 2], is the sampling "
-                                  "policy's state-independent std and is not used)"}}
+                        "activation": "relu", "tanh_squash": True, "layer_norm": False, "log_std": form,
+                        "tensors": "MLP_0.dense_<i>.kernel (in, out) and .bias: y = x @ kernel + bias"
+                                   + ("; log_std (act_dim,)" if form == "param" else ""),
+                        "action": f"tanh(mu(obs)), mu = the last layer's outputs [0:act_dim] (deterministic; {std}, "
+                                  f"is not used)"}}
 
 
 def policy_card(record: dict, source_domain: str, target_domain: str, eval_episodes: int, best_step: int) -> dict:
@@ -163,7 +173,7 @@ class Policy:
                 self.obs_norm = ObsNormalizer.from_dict(card["obs_norm"], self.obs_dim)
             except (KeyError, TypeError, ValueError) as e:
                 raise DmcError(f"{path}: its card's obs_norm is not a valid normaliser ({e})") from None
-        module = GaussianActor(self.act_dim, self.hidden)
+        module = GaussianActor(self.act_dim, self.hidden, arch["log_std"])
         self._params = jax.device_put(params)
         self._act = jax.jit(lambda p, o: module.apply(p, o)[0])
 

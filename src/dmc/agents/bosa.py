@@ -36,12 +36,13 @@ class BOSAConfig:
     polyak: float = 0.005
     value_weight: float = 0.1  # weight of E_src[Q(s, a)]
     policy_lambda: float = 0.1  # lambda_pi of the behaviour-support term
+    actor_log_std: str = "state"  # the actor's log-std: a clamped head (Table tab:hyper) | "param"
 
 
 def init_bosa(key, obs_dim: int, action_dim: int, cfg: BOSAConfig = BOSAConfig(), prior=None) -> BOSAState:
     k_q, k_a, key = jax.random.split(key, 3)
     o, a = jnp.zeros((1, obs_dim)), jnp.zeros((1, action_dim))
-    q_net, actor = TwinQ(cfg.hidden), GaussianActor(action_dim, cfg.hidden)
+    q_net, actor = TwinQ(cfg.hidden), GaussianActor(action_dim, cfg.hidden, cfg.actor_log_std)
     q_params, a_params = q_net.init(k_q, o, a), actor.init(k_a, o)
     return BOSAState(
         key=key, step=jnp.zeros((), jnp.int32),

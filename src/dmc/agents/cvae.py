@@ -16,13 +16,14 @@ from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 from flax.training.train_state import TrainState
 from jax.scipy.special import logsumexp
 
 from dmc.nn import CVAE, elbo
 
-__all__ = ["CVAE", "CVAEConfig", "dataset_log_prob", "elbo", "init_cvae", "train_cvae"]
+__all__ = ["CVAE", "CVAEConfig", "dataset_log_prob", "elbo", "fold_state_norm", "init_cvae", "train_cvae", "training_loss"]
 
 
 def dataset_log_prob(model: CVAE, params, obs, act, key, samples: int = 10, beta: float = 0.4):
@@ -38,13 +39,60 @@ def dataset_log_prob(model: CVAE, params, obs, act, key, samples: int = 10, beta
     return logsumexp(log_pxz, axis=0)
 
 
+CVAE_LOSSES = ("spot", "sum")
+
+
 @dataclass(frozen=True)
 class CVAEConfig:
+    """The prior's training. The paper: "the default config of SPOT" (Wu et al. 2022): 1e5 steps,
+    batch 256, lr 1e-3, states normalised, loss = mean squared reconstruction error + 0.5 mean KL.
+    ``loss="sum"`` (squared error and KL summed over dimensions, the KL at beta) and
+    ``state_norm=False`` are the toolkit's earlier training."""
+
     hidden: int = 750
-    steps: int = 10_000
+    steps: int = 100_000
     batch: int = 256
     lr: float = 1e-3
     beta: float = 0.5
+    loss: str = "spot"
+    state_norm: bool = True
+
+    def __post_init__(self):
+        if self.loss not in CVAE_LOSSES:
+            raise ValueError(f"CVAEConfig.loss: expected one of {', '.join(CVAE_LOSSES)}, got {self.loss!r}")
+
+
+def training_loss(model: CVAE, params, obs, act, key, beta: float, form: str):
+    """The batch loss the prior is trained on: SPOT's mean(recon^2) + beta mean(KL) ("spot", each a
+    mean over its dimensions) or the negative summed ELBO ("sum")."""
+    if form == "sum":
+        return -elbo(model, params, obs, act, key, beta).mean()
+    recon, mean, log_std = model.apply(params, obs, act, key)
+    kl = 0.5 * (mean**2 + jnp.exp(2 * log_std) - 1.0 - 2 * log_std)
+    return ((recon - act) ** 2).mean() + beta * kl.mean()
+
+
+def state_stats(obs, eps: float = 1e-3):
+    """Mean and std (+ eps, SPOT's normaliser) of the states the prior is trained on."""
+    obs = np.asarray(obs, np.float64)
+    return obs.mean(0).astype(np.float32), (obs.std(0) + eps).astype(np.float32)
+
+
+def fold_state_norm(params, mean, std, obs_dim: int):
+    """The CVAE of raw states equal to one trained on (s - mean) / std: the normalisation folded into
+    the first layer of the encoder and of the decoder (both take the state first), so every user
+    of the prior keeps passing raw states. W x~ + b = (W / std) s + (b - (mean / std) W)."""
+    import flax
+
+    p = flax.core.unfreeze(params) if hasattr(flax.core, "unfreeze") else params
+    p = jax.tree_util.tree_map(lambda x: x, p)  # a copy
+    for part in ("encoder", "decoder"):
+        layer = p["params"][part]["dense_0"]
+        k = np.asarray(layer["kernel"])
+        ks = k[:obs_dim] / std[:, None]
+        layer["bias"] = jnp.asarray(np.asarray(layer["bias"]) - (mean / std) @ k[:obs_dim])
+        layer["kernel"] = jnp.asarray(np.concatenate([ks, k[obs_dim:]]))
+    return p
 
 
 def init_cvae(key, obs_dim: int, action_dim: int, cfg: CVAEConfig) -> TrainState:
@@ -53,9 +101,14 @@ def init_cvae(key, obs_dim: int, action_dim: int, cfg: CVAEConfig) -> TrainState
     return TrainState.create(apply_fn=model.apply, params=params, tx=optax.adam(cfg.lr))
 
 
-def train_cvae(key, obs, act, cfg: CVAEConfig = CVAEConfig(), chunk: int = 1000):
-    """Pre-train on (obs, act) (the target data) for ``cfg.steps`` steps, fused in scans of ``chunk``."""
-    obs, act = jnp.asarray(obs), jnp.asarray(act)
+def train_cvae(key, obs, act, cfg: CVAEConfig = CVAEConfig(), chunk: int = 1000, on_chunk=None):
+    """Pre-train on (obs, act) (the target data) for ``cfg.steps`` steps, fused in scans of ``chunk``.
+    The returned parameters take raw states (``cfg.state_norm``'s normaliser is folded in).
+    ``on_chunk(steps_done, params)``, if given, sees the raw-state parameters after every chunk."""
+    obs_raw = np.asarray(obs, np.float32)
+    mean, std = state_stats(obs_raw) if cfg.state_norm else (None, None)
+    obs = jnp.asarray((obs_raw - mean) / std if cfg.state_norm else obs_raw)
+    act = jnp.asarray(act)
     model = CVAE(act.shape[1], cfg.hidden)
     key, k = jax.random.split(key)
     state = init_cvae(k, obs.shape[1], act.shape[1], cfg)
@@ -66,7 +119,7 @@ def train_cvae(key, obs, act, cfg: CVAEConfig = CVAEConfig(), chunk: int = 1000)
         idx = jax.random.randint(k_idx, (cfg.batch,), 0, obs.shape[0])
 
         def loss_fn(p):
-            return -elbo(model, p, obs[idx], act[idx], k_z, cfg.beta).mean()
+            return training_loss(model, p, obs[idx], act[idx], k_z, cfg.beta, cfg.loss)
 
         loss, g = jax.value_and_grad(loss_fn)(state.params)
         return (state.apply_gradients(grads=g), key), loss
@@ -79,4 +132,10 @@ def train_cvae(key, obs, act, cfg: CVAEConfig = CVAEConfig(), chunk: int = 1000)
         (state, key), loss = run(state, key, n)
         losses.append(float(loss.mean()))
         done += n
-    return model, state.params, losses
+        if on_chunk is not None:
+            on_chunk(done, _raw_state_params(state.params, cfg, mean, std, obs_raw.shape[1]))
+    return model, _raw_state_params(state.params, cfg, mean, std, obs_raw.shape[1]), losses
+
+
+def _raw_state_params(params, cfg: CVAEConfig, mean, std, obs_dim: int):
+    return fold_state_norm(params, mean, std, obs_dim) if cfg.state_norm else params

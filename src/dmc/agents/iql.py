@@ -11,7 +11,9 @@ With omega = 1 and lambda = 0 this is plain IQL on source ∪ target (the paper'
 Where the paper is silent the defaults follow the authors' code (linhlpv/DmC,
 offdynamics/algo/offline_offline/iql_score_weight_cvae_filter_wi.py); each such choice is a field
 of ``IQLConfig`` so the other reading stays reachable (docs/fidelity.md):
-  actor_loss  "mse": exp(beta A) ||tanh(mu(s)) - a||^2 (official)  | "gaussian": -exp(beta A) log N(a; tanh mu, sigma)
+  actor_loss  "gaussian": -exp(beta A) log N(a; tanh mu(s), sigma(s)) (the paper's IQL appendix: a log-likelihood)
+              | "mse": exp(beta A) ||tanh(mu(s)) - a||^2 (the official code)
+  actor_log_std "state": sigma(s) from a head clamped to [-20, 2] (Table tab:hyper, the official actor) | "param"
   prior       "official": log sum_m N(a~; D(s, z_m), 0.1) over m = 1..10 latents z_m ~ q(z|s, a~) at a
               reparameterised policy sample a~ (official ``dataset_prob``) | "elbo": one-sample ELBO at tanh(mu)
   td_norm     "split": Eq. 10's two expectations, each a batch mean | "joint": one mean over kept source ∪ target (official)
@@ -33,7 +35,7 @@ import optax
 from flax.training.train_state import TrainState
 
 from dmc.agents.cvae import CVAE, dataset_log_prob, elbo
-from dmc.agents.networks import GaussianActor, TwinQ, ValueNet, gaussian_log_prob
+from dmc.agents.networks import LOG_STD_FORMS, GaussianActor, TwinQ, ValueNet, gaussian_log_prob
 from dmc.agents.state import IQLState
 
 
@@ -48,7 +50,10 @@ class IQLConfig:
     adv_clip: float = 100.0  # exp(beta * A) is clipped here
     steps: int = 1_000_000  # the actor's cosine schedule spans these
     cvae_lambda: float = 0.1  # lambda of Eq. 11 (0 turns the regulariser off)
-    actor_loss: str = "mse"  # "mse" (official) | "gaussian" (AWR log-likelihood with a learned sigma)
+    # "gaussian": -exp(beta A) log pi(a|s), the paper's IQL appendix (L_pi = E[exp(beta A) log pi(a|s)]) |
+    # "mse": exp(beta A) ||tanh(mu) - a||^2 (the official code's Policy.bc_loss)
+    actor_loss: str = "gaussian"
+    actor_log_std: str = "state"  # "state": a clamped [-20, 2] head (Table tab:hyper) | "param": one free vector
     prior: str = "official"  # "official" (dataset_prob) | "elbo" (one-sample ELBO at tanh(mu))
     prior_samples: int = 10  # latents in the official prior's logsumexp
     prior_beta: float = 0.4  # the official prior's decoder variance is prior_beta / 4 = 0.1
@@ -63,7 +68,7 @@ class IQLConfig:
 
     def __post_init__(self):
         for name, allowed in (("actor_loss", ACTOR_LOSSES), ("prior", PRIORS), ("td_norm", TD_NORMS),
-                              ("prior_states", PRIOR_STATES)):
+                              ("prior_states", PRIOR_STATES), ("actor_log_std", LOG_STD_FORMS)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"IQLConfig.{name}: expected one of {', '.join(allowed)}, got {getattr(self, name)!r}")
         if self.prior_samples < 1:
@@ -97,7 +102,7 @@ def init_iql(key, obs_dim: int, action_dim: int, cfg: IQLConfig, prior=None) -> 
     so that states of several seeds, each with its own prior, stack and vmap as one."""
     k_q, k_v, k_a, key = jax.random.split(key, 4)
     o, a = jnp.zeros((1, obs_dim)), jnp.zeros((1, action_dim))
-    q_net, v_net, actor = TwinQ(cfg.hidden), ValueNet(cfg.hidden), GaussianActor(action_dim, cfg.hidden)
+    q_net, v_net, actor = TwinQ(cfg.hidden), ValueNet(cfg.hidden), GaussianActor(action_dim, cfg.hidden, cfg.actor_log_std)
     q_params = q_net.init(k_q, o, a)
     schedule = optax.cosine_decay_schedule(cfg.lr, cfg.steps)
     return IQLState(

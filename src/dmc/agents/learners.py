@@ -38,8 +38,9 @@ def learner_config(name: str, hidden: tuple[int, ...] = (256, 256), steps: int =
     if missing:
         raise DmcError(f"--set learner.{missing[0]}: the {name} learner ({config.__name__}) has no field "
                        f"{missing[0]!r}; its fields: {', '.join(f.name for f in dataclasses.fields(config))}")
-    if name == "bosa":
-        return BOSAConfig(hidden=hidden, policy_lambda=cvae_lambda, **knobs)
+    if name == "bosa":  # of the IQL fields BOSA's own actor takes only the form of its log-std
+        shared = {k: v for k, v in (iql or {}).items() if k == "actor_log_std"}
+        return BOSAConfig(hidden=hidden, policy_lambda=cvae_lambda, **shared, **knobs)
     return IQLConfig(hidden=hidden, steps=steps, cvae_lambda=cvae_lambda, **(iql or {}), **knobs)
 
 

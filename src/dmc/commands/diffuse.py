@@ -21,7 +21,7 @@ def register(sub) -> None:
     p.add_argument("--scores", required=True, help="scores w per source transition: .npz with 'scores' or .npy")
     p.add_argument("--profile", default="demo", help="demo, cpu or paper (default demo)")
     p.add_argument("--out", help="output .hdf5 or .npz (default: into the cache)")
-    p.add_argument("--guidance", type=float, help="guidance weight w of Eq. 5 (profile default 1.2; 0: unconditional)")
+    p.add_argument("--guidance", type=float, help="guidance weight w of Eq. 4 (profile default 1.2; 0: unconditional)")
     p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--domain", help="check the source's widths and take the action bounds from this domain")
     p.add_argument("--samples", type=positive_int, help="number of samples (default: the profile's)")

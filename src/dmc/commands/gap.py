@@ -87,7 +87,7 @@ def run(args) -> int:
           f"{s['n_source']} source vs {s['n_target']} target transitions ({report['seconds']:.1f} s)")
     print(f"  rho  min {r['min']:.3f}  median {r['median']:.3f}  max {r['max']:.3f}  mean {r['mean']:.3f}  std {r['std']:.3f}")
     print(f"  w    min {w['min']:.3f}  median {w['median']:.3f}  max {w['max']:.3f}  mean {w['mean']:.3f}")
-    print(f"  KL(source || target) estimate (Eq. 7) {s['kl_estimate']:.3f}")
+    print(f"  KL(source || target) estimate (Eq. 6) {s['kl_estimate']:.3f}")
     if "oracle" in report:
         o = report["oracle"]
         print(f"  oracle in {o['domain']}: mean gap {o['mean_gap']:.3f} over {o['n']} transitions; "

@@ -2,7 +2,7 @@
 
 The condition reaches the network: y goes through a small embedding MLP whose output is added to the
 input projection, and a learned null embedding replaces it where ``null`` is set (classifier-free
-training, DmC Eq. 9; the official DmC model accepts y and ignores it, which this avoids).
+training, DmC Eq. 8; the official DmC model accepts y and ignores it, which this avoids).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """EDM (Karras et al. 2022): preconditioning, loss weight, noise sampling, the Heun sampler with churn.
 
 A denoiser here is ``denoise(x, sigma) -> D(x; sigma)``, the preconditioned network output. Guidance
-(Eq. 5 of the DmC paper) is applied to that output before the sampler sees it, see ``guided``.
+(Eq. 4 of the DmC paper) is applied to that output before the sampler sees it, see ``guided``.
 """
 
 from __future__ import annotations
@@ -59,7 +59,7 @@ def sample_sigma(key, n, cfg: EDMConfig = EDMConfig()):
 
 
 def edm_loss(denoise: Callable, x0, key, cfg: EDMConfig = EDMConfig()):
-    """E[λ(σ) ||D(x0 + σε; σ) − x0||²], the mean over dims and batch (EDM Eq. 2 / DmC Eq. 9)."""
+    """E[λ(σ) ||D(x0 + σε; σ) − x0||²], the mean over dims and batch (EDM Eq. 2 / DmC Eq. 8)."""
     k_sigma, k_eps = jax.random.split(key)
     sigma = sample_sigma(k_sigma, x0.shape[0], cfg)
     noisy = x0 + sigma[:, None] * jax.random.normal(k_eps, x0.shape)
@@ -122,9 +122,9 @@ def heun_sample(denoise: Callable, key, shape, steps: int, cfg: EDMConfig = EDMC
 
 
 def guided(denoise_cond: Callable, y, w: float):
-    """Classifier-free guidance on the denoiser output (DmC Eq. 5): D̂ = w D(x, y) + (1 − w) D(x, ∅).
+    """Classifier-free guidance on the denoiser output (DmC Eq. 4): D̂ = w D(x, y) + (1 − w) D(x, ∅).
 
-    ε = (x − D)/σ is affine in D, so mixing D with weights (w, 1 − w) is exactly Eq. 5 on ε.
+    ε = (x − D)/σ is affine in D, so mixing D with weights (w, 1 − w) is exactly Eq. 4 on ε.
     ``denoise_cond(x, sigma, y, null)`` takes ``null`` (B,) bool (True: the null token replaces y).
     w = 0 is unconditional and w = 1 conditional (one pass); otherwise both run as one batch of 2B.
     """

@@ -2,7 +2,7 @@
 
 ``train_and_generate(source, scores)`` fits the denoiser on the source data with the k-NN scores
 w_k as the condition y, then samples with y set to the χ-th percentile of the source scores,
-χ ~ U[κ, 100], κ = 90, under classifier-free guidance (Eq. 5).
+χ ~ U[κ, 100], κ = 90, under classifier-free guidance (Eq. 4).
 """
 
 from __future__ import annotations
@@ -83,7 +83,7 @@ def check_scores(scores, n: int, name: str = "scores") -> np.ndarray:
 
 def fit(source: Transitions, scores, profile: "str | Profile" = "demo", seed: int = 0, checkpoint=None,
         quiet: bool = False, stop_at: int | None = None, **overrides) -> DiffusionModel:
-    """Train the score-conditioned denoiser on ``source`` (DmC Eq. 9); resumes from ``checkpoint``."""
+    """Train the score-conditioned denoiser on ``source`` (DmC Eq. 8); resumes from ``checkpoint``."""
     p = get_profile(profile, **overrides)
     scores = check_scores(scores, len(source))
     layout = Layout(source.obs_dim, source.action_dim)
@@ -101,7 +101,7 @@ def condition_values(scores: np.ndarray, n: int, kappa: float = 90.0, seed: int 
 
 
 def make_sampler(module: Denoiser, p: Profile, guidance: float, steps: int | None = None):
-    """jit(params, key, y (B,)) -> x (B, D) in normalised space: Heun (EDM Alg. 2) on guided D (Eq. 5).
+    """jit(params, key, y (B,)) -> x (B, D) in normalised space: Heun (EDM Alg. 2) on guided D (Eq. 4).
 
     Cached on (network, churn, guidance, steps), so repeated calls compile once.
     """

@@ -29,7 +29,7 @@ class Profile:
     adam_b2: float = 0.99  # SynthER's betas (0.9, 0.99)
     grad_clip: float = 1.0
     ema_decay: float = 0.999
-    cond_drop: float = 0.25  # p(m = ∅), DmC Eq. 9
+    cond_drop: float = 0.25  # p(m = ∅), DmC Eq. 8
     steps_per_call: int = 250  # training steps fused into one jitted lax.scan
     checkpoint_every: int = 5000  # rounded up to a multiple of steps_per_call
     # sampling (EDM Algorithm 2)
@@ -40,7 +40,7 @@ class Profile:
     S_noise: float = 1.0
     sample_batch: int = 8192
     num_samples: int | None = 50_000  # None: max(N_source, 1M), the paper's rule
-    guidance: float = 1.2  # w of Eq. 5 (the official code's value; the paper does not state it)
+    guidance: float = 1.2  # w of Eq. 4 (the official code's value; the paper does not state it)
     kappa: float = 90.0  # y = χ-th percentile of the source scores, χ ~ U[κ, 100]
 
     def __post_init__(self):

@@ -95,7 +95,7 @@ def _train_chunk(module: Denoiser, tx, batch_size: int, cond_drop: float, ema_de
         k_batch, k_null, k_loss = jax.random.split(k, 3)
         idx = jax.random.randint(k_batch, (batch_size,), 0, x_all.shape[0])
         x0, y = x_all[idx], y_all[idx]
-        null = jax.random.bernoulli(k_null, cond_drop, (batch_size,))  # m = ∅ w.p. 0.25 (Eq. 9)
+        null = jax.random.bernoulli(k_null, cond_drop, (batch_size,))  # m = ∅ w.p. 0.25 (Eq. 8)
 
         def loss_fn(params):
             den = denoise_fn(module, params, edm.sigma_data)

@@ -32,12 +32,33 @@ class Algo:
     diffusion_estimator: str | None = None
     prior_trained: bool = True  # False: the behaviour CVAE keeps its random initialisation (dmc-official)
     learner_fixed: tuple[tuple[str, float], ...] = ()  # learner. knobs the algorithm is defined by (bc-target: beta 0)
+    # profile fields the algorithm is defined by (dmc-official: the official joint TD mean, 10 prior latents)
+    profile_fixed: tuple[tuple[str, object], ...] = ()
+    cvae_steps_max: int | None = None  # a cap on the prior's training steps (OTDF's table: 1e4)
 
     def lambda_for(self, shift: str) -> float:
         """The policy-prior coefficient for a task with this shift."""
         if shift == "kinematic" and self.cvae_lambda_kinematic is not None:
             return self.cvae_lambda_kinematic
         return self.cvae_lambda
+
+    def profile(self, p):
+        """``p`` with the algorithm's fixed profile fields (the profile keeps its name: these define the
+        algorithm, as ``learner_fixed`` does). A profile whose own override sets one of them to another
+        value is refused: it would be another algorithm."""
+        import dataclasses
+
+        from dmc.experiments.profiles import PROFILES
+
+        if not self.profile_fixed:
+            return p
+        base = PROFILES.get(p.name.split("+")[0])
+        for key, value in self.profile_fixed:
+            have = getattr(p, key)
+            if base is not None and have != getattr(base, key) and have != value:
+                raise DmcError(f"--algo {self.name} fixes {key}={value}; got {key}={have!r} "
+                               f"(drop that --set, or use an algorithm that lets it vary)")
+        return dataclasses.replace(p, **dict(self.profile_fixed))
 
     def knobs(self, profile_knobs: dict) -> dict:
         """The learner's knobs: the profile's ``learner.`` overrides and the algorithm's fixed ones; a
@@ -52,6 +73,9 @@ class Algo:
 
 
 _DMC = Treatment("dmc", xi=0.5)
+# what dmc-robust sets beyond dmc-upsample-target's fields: the pre-2026-12-22 defaults it was chosen under
+ROBUST_SWITCHES = (("actor_loss", "mse"), ("actor_log_std", "param"), ("cvae_loss", "sum"),
+                   ("cvae_state_norm", False), ("synthetic_rule", "fixed"), ("synthetic_fraction", 0.5))
 
 ALGOS = {
     # DmC and the paper's baselines
@@ -69,6 +93,7 @@ ALGOS = {
     "igdf": Algo("igdf", "contrastive", False, Treatment("igdf", xi=0.25, alpha=1.0), 0.0,
                  description="IGDF: contrastive score h, keep the top 75% of each source batch, TD weight 1.0 h"),
     "otdf": Algo("otdf", "transport", False, Treatment("otdf", xi=0.2), 0.5, cvae_lambda_kinematic=0.1,
+                 cvae_steps_max=10_000,
                  description="OTDF: OT deviation d (cosine Sinkhorn), keep the top 80%, TD weight exp(d), "
                              "CVAE prior 0.5 (gravity) / 0.1 (kinematic)"),
     # a reference outside the paper: what the target data alone is worth
@@ -92,9 +117,20 @@ ALGOS = {
     # scores, the diffusion model's condition dropped (unconditional samples, labelled with the
     # chi-percentile of the scores), a CVAE prior that is never trained
     "dmc-official": Algo("dmc-official", "knn-raw", True, _DMC, 0.1, guidance=0.0, diffusion_estimator="knn",
-                         prior_trained=False,
+                         prior_trained=False, profile_fixed=(("td_norm", "joint"), ("prior_samples", 10),
+                                                             ("actor_loss", "mse")),
                          description="DmC as the published code runs it: raw squared-L2 k-NN, unconditional "
                                      "diffusion samples with percentile labels, untrained CVAE prior"),
+    # the protocol's robust DmC (docs/protocol.md): the DmC variant with the highest mean over the four
+    # development tasks of the mean of the last five evaluations, chosen from the records that existed on
+    # 2026-12-22 (dmc-upsample-target, 23.3) and frozen with the learner settings those records were made
+    # with: the MSE actor with a state-independent log-std, the CVAE's summed loss on raw states for at
+    # most 1e4 steps, a fixed synthetic share of 0.5
+    "dmc-robust": Algo("dmc-robust", "knn", True, _DMC, 0.1, guidance=0.0, diffusion_data="target",
+                       cvae_steps_max=10_000,
+                       profile_fixed=ROBUST_SWITCHES,
+                       description="the protocol's robust DmC: dmc-upsample-target as measured before 2026-12-22 "
+                                   "(MSE actor, state-independent log-std, the earlier CVAE training)"),
     "dmc-no-q-weight": Algo("dmc-no-q-weight", "knn", True, Treatment("dmc-filter", xi=0.5), 0.1,
                             description="DmC filtering the source TD without weighting it, omega = 1(w >= w_xi)"),
 }

@@ -165,8 +165,13 @@ def _reuse_model(config: dict, inputs: dict, dest: Path) -> None:
             return
 
 
-def _stage_prior(target, hashes, profile, seed, quiet, trained: bool = True):
-    cfg = CVAEConfig(hidden=profile.cvae_hidden, steps=profile.cvae_steps)
+def _stage_prior(target, hashes, profile, seed, quiet, trained: bool = True, max_steps: int | None = None):
+    """The target-behaviour CVAE: pre-trained (cached), or the untrained network of ``dmc-official``,
+    initialised as ``profile.untrained_prior_init`` says. ``max_steps`` caps the training steps (OTDF's
+    table: 1e4)."""
+    steps = profile.cvae_steps if max_steps is None else min(profile.cvae_steps, max_steps)
+    cfg = CVAEConfig(hidden=profile.cvae_hidden, steps=steps, loss=profile.cvae_loss,
+                     state_norm=profile.cvae_state_norm)
     model = CVAE(target.action_dim, cfg.hidden)
 
     def init(key):
@@ -174,7 +179,12 @@ def _stage_prior(target, hashes, profile, seed, quiet, trained: bool = True):
                           np.zeros((1, target.action_dim), np.float32), key)
 
     if not trained:  # dmc-official: the published code never trains its CVAE (train_DmC.py's guard)
-        return model, init(jax.random.PRNGKey(seed))
+        params = init(jax.random.PRNGKey(seed))
+        if profile.untrained_prior_init == "torch":  # the published network's own (PyTorch) initialisation
+            from dmc.nn import torch_default_init
+
+            params = torch_default_init(params, jax.random.PRNGKey(seed))
+        return model, params
 
     def compute(folder: Path) -> dict:
         _, params, losses = train_cvae(jax.random.PRNGKey(seed), target.observations, target.actions, cfg)
@@ -289,9 +299,10 @@ def _load_role(domain: str, quality: str, p: RunProfile, given, role: str,
 def _prepare(t: Task, a: Algo, p: RunProfile, seed: int, data: dict, quiet: bool) -> dict:
     """Stages 2-4 for one seed: scores, diffusion, reward scale, prior, and the learner's initial state."""
     src, tar, hashes = data["src"], data["tar"], dict(data["hashes"])
+    stage_seed = p.stage_seed(seed)  # profile stages_per: the stages of a task are shared by its seeds
     seconds: dict[str, float] = {}
     t0 = time.time()
-    scores, hashes["scores"] = _stage_scores(a.estimator, src, tar, hashes, p, quiet, seed)
+    scores, hashes["scores"] = _stage_scores(a.estimator, src, tar, hashes, p, quiet, stage_seed)
     seconds["scores"] = time.time() - t0
 
     train_src, train_scores, train_tar = src, scores, tar
@@ -301,7 +312,7 @@ def _prepare(t: Task, a: Algo, p: RunProfile, seed: int, data: dict, quiet: bool
     synth_scores = None
     if a.diffusion and a.diffusion_data == "target":  # the 'upsample target' ablation
         t0 = time.time()
-        synth, _ = _stage_diffusion(a, tar, np.ones(len(tar), np.float32), hashes, p, seed, quiet, data="target")
+        synth, _ = _stage_diffusion(a, tar, np.ones(len(tar), np.float32), hashes, p, stage_seed, quiet, data="target")
         train_tar = concatenate([tar, synth])
         seconds["diffusion"] = time.time() - t0
     elif a.diffusion:
@@ -311,12 +322,12 @@ def _prepare(t: Task, a: Algo, p: RunProfile, seed: int, data: dict, quiet: bool
             # guidance; its samples are labelled with chi-percentiles of this algorithm's own scores
             from dmc.diffusion import condition_values, get_profile
 
-            d_scores, d_hash = _stage_scores(a.diffusion_estimator, src, tar, hashes, p, quiet, seed)
-            synth, _ = _stage_diffusion(a, src, d_scores, {**hashes, "scores": d_hash}, p, seed, quiet)
+            d_scores, d_hash = _stage_scores(a.diffusion_estimator, src, tar, hashes, p, quiet, stage_seed)
+            synth, _ = _stage_diffusion(a, src, d_scores, {**hashes, "scores": d_hash}, p, stage_seed, quiet)
             kappa = get_profile(p.diffusion, **p.diffusion_overrides).kappa
-            synth_scores = condition_values(scores, len(synth), kappa, seed)
+            synth_scores = condition_values(scores, len(synth), kappa, stage_seed)
         else:
-            synth, synth_scores = _stage_diffusion(a, src, scores, hashes, p, seed, quiet)
+            synth, synth_scores = _stage_diffusion(a, src, scores, hashes, p, stage_seed, quiet)
         n_real = len(src)
         train_src = concatenate([src, synth])
         train_scores = np.concatenate([scores, synth_scores]).astype(np.float32)
@@ -339,9 +350,11 @@ def _prepare(t: Task, a: Algo, p: RunProfile, seed: int, data: dict, quiet: bool
         if a.prior_data == "mix":  # BOSA's behaviour model of source ∪ target
             mix = concatenate([src, tar])
             cvae_model, cvae_params = _stage_prior(mix, {"target": f"{hashes['source']}+{hashes['target']}"},
-                                                   p, seed, quiet)
-        else:
-            cvae_model, cvae_params = _stage_prior(tar, hashes, p, seed, quiet, trained=a.prior_trained)
+                                                   p, stage_seed, quiet)
+        elif a.prior_trained:
+            cvae_model, cvae_params = _stage_prior(tar, hashes, p, stage_seed, quiet, max_steps=a.cvae_steps_max)
+        else:  # an untrained network is no stage: each run seed initialises its own
+            cvae_model, cvae_params = _stage_prior(tar, hashes, p, seed, quiet, trained=False)
     seconds["prior"] = time.time() - t0
 
     knobs = a.knobs(p.learner_knobs())
@@ -449,9 +462,11 @@ def manifest(t: Task, a: Algo, p: RunProfile, seed: int, data: dict) -> dict:
             "treatment": asdict(treatment_for(a, p)), "learner": a.learner}
 
 
-def _train_config(p: RunProfile, seed: int) -> TrainConfig:
+def _train_config(p: RunProfile, seed: int, n_real: int | None = None) -> TrainConfig:
+    """The loop's config; ``n_real`` (the real source rows before the synthetic ones) sets the official
+    synthetic share."""
     return TrainConfig(steps=p.iql_steps, eval_every=p.eval_every, eval_episodes=p.eval_episodes, seed=seed,
-                       synthetic_fraction=p.synthetic_share(), **p.batch_sizes())
+                       synthetic_fraction=p.synthetic_share(n_real), **p.batch_sizes())
 
 
 def _task(task, source, target):
@@ -481,7 +496,7 @@ def run(task: "str | Task | None", algo: str = "dmc", profile: "str | RunProfile
 
     t = _task(task, source, target)
     a = get_algo(algo)
-    p = get_run_profile(profile)
+    p = a.profile(get_run_profile(profile))  # with the algorithm's fixed profile fields
     a.knobs(p.learner_knobs())  # an algorithm's fixed learner knob set otherwise: refused before any stage
     name = check_name(name, "--name") if name else f"{t.name}-{a.name}-{p.name}-s{seed}"
     out = Path(runs_dir) / name
@@ -500,7 +515,8 @@ def run(task: "str | Task | None", algo: str = "dmc", profile: "str | RunProfile
                                       "budgets": p.budgets()}, wandb=wandb)
         try:
             res = train_offline(prep["state"], prep["update"], prep["train_src"], prep["train_scores"],
-                                prep["train_tar"], t.target_domain, treatment_for(a, p), _train_config(p, seed),
+                                prep["train_tar"], t.target_domain, treatment_for(a, p),
+                                _train_config(p, seed, prep["n_real"]),
                                 out, quiet, on_eval=tracker.log, source_domain=t.source_domain,
                                 n_real=prep["n_real"], obs_norm=prep["obs_norm"])
         finally:
@@ -530,7 +546,7 @@ def run_seeds(task: "str | Task | None", algo: str = "dmc", profile: "str | RunP
         raise DmcError(f"--seeds: expected distinct seeds like 0,1,2, got {seeds}")
     t = _task(task, source, target)
     a = get_algo(algo)
-    p = get_run_profile(profile)
+    p = a.profile(get_run_profile(profile))  # with the algorithm's fixed profile fields
     a.knobs(p.learner_knobs())
     group = Path(runs_dir) / f"{t.name}-{a.name}-{p.name}-seeds{'-'.join(map(str, seeds))}"
     t0 = time.time()
@@ -554,7 +570,7 @@ def run_seeds(task: "str | Task | None", algo: str = "dmc", profile: "str | RunP
             results = train_offline_seeds([q["state"] for q in preps], preps[0]["update"],
                                           [q["train_src"] for q in preps], [q["train_scores"] for q in preps],
                                           [q["train_tar"] for q in preps], t.target_domain, treatment_for(a, p),
-                                          _train_config(p, seeds[0]), group, quiet, [tr.log for tr in trackers],
+                                          _train_config(p, seeds[0], preps[0]["n_real"]), group, quiet, [tr.log for tr in trackers],
                                           source_domain=t.source_domain, n_real=preps[0]["n_real"],
                                           obs_norms=[q["obs_norm"] for q in preps])
         finally:

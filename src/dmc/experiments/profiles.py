@@ -9,11 +9,18 @@ import hashlib
 import json
 from dataclasses import dataclass, field
 
+from dmc.agents.cvae import CVAE_LOSSES
 from dmc.agents.iql import ACTOR_LOSSES, PRIOR_STATES, PRIORS, TD_NORMS
+from dmc.agents.networks import LOG_STD_FORMS
 from dmc.errors import DmcError
 
 
 REWARD_SCALES = ("none", "iql")
+SYNTHETIC_RULES = ("official", "fixed", "uniform")
+STAGES_PER = ("task", "run")
+# the date of the profiles' current defaults (the second fidelity pass, docs/fidelity.md): a record
+# made before it has no ``defaults`` in its budgets, and the report names its profile <name>-v2
+DEFAULTS = "2026-12-22"
 # budgets, sizes and counts: 0 or less is never meant (a 0-step run would report an untrained policy)
 POSITIVE_INTS = ("target_episodes", "knn_k", "iql_steps", "eval_every", "eval_episodes", "cvae_steps", "cvae_hidden",
                  "classifier_steps", "contrastive_steps", "contrastive_dim", "ot_chunk", "dynamics_ensemble",
@@ -37,8 +44,15 @@ class RunProfile:
     # evaluations is mostly the top of that noise. Evaluation only: not part of a run's identity
     final_eval_episodes: int = 0
     hidden: tuple[int, ...] = (256, 256)
-    cvae_steps: int = 10_000
+    # the target-behaviour CVAE: SPOT's defaults (the paper: "the default config of SPOT"): 1e5 steps,
+    # states normalised, mean squared error + 0.5 mean KL; "sum" / false are the earlier training
+    cvae_steps: int = 100_000
     cvae_hidden: int = 750
+    cvae_loss: str = "spot"
+    cvae_state_norm: bool = True
+    # an untrained prior (dmc-official) is initialised as the published PyTorch network is ("torch":
+    # U(±1/sqrt(fan_in)) weights and biases) or with Flax's defaults ("flax", the earlier behaviour)
+    untrained_prior_init: str = "torch"
     # the baselines' learned gap estimators (dmc.gap.estimators)
     estimator_hidden: tuple[int, ...] = (256, 256)  # DARA classifiers, IGDF encoders
     classifier_steps: int = 100_000  # DARA's two domain classifiers
@@ -55,16 +69,25 @@ class RunProfile:
     reward_scale: str = "none"
     # The learner's choices where the paper is silent: the defaults follow the authors' code
     # (docs/fidelity.md); the other values are the toolkit's earlier readings, kept to measure against.
-    actor_loss: str = "mse"  # "mse" (official AWR-weighted MSE) | "gaussian" (AWR log-likelihood, learned sigma)
+    # "gaussian": -exp(beta A) log pi(a|s), the paper's IQL appendix | "mse": the official AWR-weighted MSE
+    actor_loss: str = "gaussian"
+    actor_log_std: str = "state"  # "state": a head clamped to [-20, 2] (Table tab:hyper) | "param": one vector
     prior_form: str = "official"  # "official" (10-latent dataset_prob at a policy sample) | "elbo" (1-sample at tanh mu)
     prior_samples: int = 10  # latents of the official prior
     td_norm: str = "split"  # "split" (Eq. 10's two expectations) | "joint" (official: one mean over the batch)
     prior_states: str = "all"  # "all" (Eq. 11: source ∪ target states) | "target" (where the CVAE was trained)
     drop_filtered: bool = True  # filtered source rows leave V, Q and pi (official) | only omega = 0 in Q
-    # share of each source batch drawn from the synthetic rows; -1 = uniform over real ∪ synthetic rows
-    # (the earlier behaviour: ~9% at 100k samples for 1M real). The official code's 1M samples for an
-    # N <= 1M source make it >= 0.5.
+    # the share of each source batch drawn from the synthetic rows. "official": the official buffer's,
+    # max(N, 1M) / (N + max(N, 1M)) for N real source rows (it generates max(N, 1M) and samples uniformly;
+    # the paper fixes 1M): 0.5 for a 1M source, whatever number a profile generates. "fixed":
+    # synthetic_fraction. "uniform": uniform over real ∪ synthetic rows (~9% at 100k samples for 1M real)
+    synthetic_rule: str = "official"
     synthetic_fraction: float = 0.5
+    # the score file, the synthetic set and the prior are made once per (source, target) pair and shared
+    # by every seed ("task", as the official pipeline's one score file and one extra_transitions file per
+    # task), or once per run seed ("run", the earlier behaviour)
+    stages_per: str = "task"
+    defaults: str = DEFAULTS
     # Eq. 11's lambda for every algorithm with a behaviour prior; -1 = each algorithm's own (dmc 0.1)
     prior_lambda: float = -1.0
     # normalise observations with the real source ∪ target statistics (CORL's IQL default); off until
@@ -79,7 +102,9 @@ class RunProfile:
             raise DmcError(f"profile field reward_scale: expected one of {', '.join(REWARD_SCALES)}, "
                            f"got {self.reward_scale!r}")
         for name, allowed in (("actor_loss", ACTOR_LOSSES), ("prior_form", PRIORS), ("td_norm", TD_NORMS),
-                              ("prior_states", PRIOR_STATES)):
+                              ("prior_states", PRIOR_STATES), ("actor_log_std", LOG_STD_FORMS),
+                              ("cvae_loss", CVAE_LOSSES), ("synthetic_rule", SYNTHETIC_RULES),
+                              ("stages_per", STAGES_PER), ("untrained_prior_init", ("torch", "flax"))):
             if getattr(self, name) not in allowed:
                 raise DmcError(f"profile field {name}: expected one of {', '.join(allowed)}, "
                                f"got {getattr(self, name)!r}")
@@ -115,11 +140,18 @@ class RunProfile:
         if not (self.synthetic_fraction == -1 or 0.0 <= self.synthetic_fraction <= 1.0):
             raise DmcError(f"profile field synthetic_fraction: expected a share in [0, 1] or -1 (uniform over "
                            f"real and synthetic rows), got {self.synthetic_fraction}")
+        if not isinstance(self.cvae_state_norm, bool):
+            raise DmcError(f"profile field cvae_state_norm: expected true or false, got {self.cvae_state_norm!r}")
 
     def iql_fields(self) -> dict:
         """The ``IQLConfig`` fields this profile sets."""
-        return {"actor_loss": self.actor_loss, "prior": self.prior_form, "prior_samples": self.prior_samples,
-                "td_norm": self.td_norm, "prior_states": self.prior_states}
+        return {"actor_loss": self.actor_loss, "actor_log_std": self.actor_log_std, "prior": self.prior_form,
+                "prior_samples": self.prior_samples, "td_norm": self.td_norm, "prior_states": self.prior_states}
+
+    def stage_seed(self, seed: int) -> int:
+        """The seed of the cached stages (scores, diffusion, prior): 0 for every run seed when they are
+        made once per task (``stages_per="task"``), the run's own seed otherwise."""
+        return 0 if self.stages_per == "task" else seed
 
     def learner_knobs(self) -> dict:
         """``learner.`` overrides for the learner's config (batch sizes go to the train loop instead)."""
@@ -131,9 +163,15 @@ class RunProfile:
 
         return {k: self.learner_overrides.get(k, getattr(TrainConfig, k)) for k in BATCH_KNOBS}
 
-    def synthetic_share(self) -> float | None:
-        """``TrainConfig.synthetic_fraction``: None for -1 (uniform over all rows)."""
-        return None if self.synthetic_fraction == -1 else float(self.synthetic_fraction)
+    def synthetic_share(self, n_real: int | None = None) -> float | None:
+        """``TrainConfig.synthetic_fraction`` for a source of ``n_real`` real rows: None for uniform over all
+        rows (``synthetic_rule="uniform"``, or the older ``synthetic_fraction=-1``)."""
+        if self.synthetic_rule == "uniform" or (self.synthetic_rule == "fixed" and self.synthetic_fraction == -1):
+            return None
+        if self.synthetic_rule == "fixed" or n_real is None:
+            return float(self.synthetic_fraction)
+        generated = max(n_real, OFFICIAL_SYNTHETIC)  # the official count, the paper's 1M
+        return generated / (n_real + generated)
 
     def budgets(self) -> dict:
         return {k: v for k, v in dataclasses.asdict(self).items() if k != "name"}
@@ -150,9 +188,10 @@ EVAL_ONLY = ("final_eval_episodes",)
 
 
 BATCH_KNOBS = ("batch_source", "batch_target")
+OFFICIAL_SYNTHETIC = 1_000_000  # the paper's and the official driver's number of generated samples
 # what the profile sets itself: one place per knob, so learner.<these> points at the profile field
 SET_BY_PROFILE = {"hidden": "hidden", "steps": "iql_steps", "cvae_lambda": "prior_lambda",
-                  "policy_lambda": "prior_lambda", "actor_loss": "actor_loss", "prior": "prior_form",
+                  "policy_lambda": "prior_lambda", "actor_loss": "actor_loss", "actor_log_std": "actor_log_std", "prior": "prior_form",
                   "prior_samples": "prior_samples", "td_norm": "td_norm", "prior_states": "prior_states"}
 
 
@@ -225,7 +264,7 @@ PROFILES = {
                        iql_steps=300_000, eval_every=10_000, eval_episodes=10, prior_samples=1,
                        cvae_steps=10_000, classifier_steps=20_000, dynamics_steps=5_000, final_eval_episodes=100),
     "paper": RunProfile("paper", diffusion="paper", iql_steps=1_000_000, eval_every=5_000, eval_episodes=10,
-                        cvae_steps=10_000, final_eval_episodes=100),
+                        final_eval_episodes=100),
 }
 
 

@@ -125,6 +125,22 @@ def _physics_label(rec: dict) -> dict:
     return {**rec, "profile": f"{rec.get('profile', 'unknown')}@{physics}"}
 
 
+def _defaults_label(rec: dict) -> dict:
+    """A record of a named profile made before the profiles' current defaults (its budgets have no
+    ``defaults``, ``dmc.experiments.profiles.DEFAULTS``) gets ``<name>-v2`` for the name's base, so the
+    older defaults' runs never mix with today's under one name (``cpu`` -> ``cpu-v2``, ``cpu+f6522e``
+    -> ``cpu-v2+f6522e``, ``cpu@native`` -> ``cpu-v2@native``)."""
+    from dmc.experiments.profiles import PROFILES
+
+    budgets, profile = rec.get("budgets"), str(rec.get("profile", ""))
+    if not isinstance(budgets, dict) or "defaults" in budgets:
+        return rec
+    cut = min([i for i in (profile.find("+"), profile.find("@")) if i >= 0], default=len(profile))
+    if profile[:cut] not in PROFILES:
+        return rec
+    return {**rec, "profile": f"{profile[:cut]}-v2{profile[cut:]}"}
+
+
 def _estimator_rows(obj) -> list[dict] | None:
     """The rows of an estimator-vs-oracle file (a bare list of rows, or {"kind": "estimator-oracle", "rows"})."""
     if isinstance(obj, dict) and obj.get("kind") == "estimator-oracle":
@@ -240,7 +256,7 @@ def load_records(paths) -> tuple[list[dict], list[dict], list[dict], list[dict]]
                 if (problem := _curve_problem(obj.get("curve"))) is not None:
                     skip(where, f"{problem}: left out of the learning curves (its scores are counted)")
                     obj = {k: v for k, v in obj.items() if k != "curve"}
-                obj = _physics_label(obj)
+                obj = _defaults_label(_physics_label(obj))
                 runs[_key(obj)] = {**obj, "_from": where}
     if not (runs or failed or estimators):
         why = "".join(f"\n  {s['from']}: {s['reason']}" for s in skipped)

@@ -62,6 +62,8 @@ def estimator_config(name: str, profile, seed: int = 0) -> dict:
     if name in ("knn", "knn-conditional"):  # the k-NN stage's historical key
         return {"estimator": name, "k": profile.knn_k, "exact": profile.knn_exact}
     cfg = {"estimator": name, **{f: getattr(profile, f) for f in fields}}
+    if name == "knn-raw":  # the official neighbour indexing (since 2026-12-22): another key than before
+        cfg["source_k"] = "k-1"
     if seeded:
         cfg["seed"] = seed
     return cfg
@@ -77,7 +79,10 @@ def _values(name: str, source: Transitions, target: Transitions, profile, seed: 
     if name == "knn-raw":
         from dmc.gap.knn import knn_scores, weights
 
-        res = knn_scores(source, target, k=profile.knn_k, standardize=False, exact=profile.knn_exact)
+        # the official indexing: D[:, k - 1] of a self search that includes the point itself is the
+        # (k-1)-th other source point, against the k-th target point (compute_corresponding_score.py)
+        res = knn_scores(source, target, k=profile.knn_k, standardize=False, exact=profile.knn_exact,
+                         source_k=max(profile.knn_k - 1, 1))
         # log of squared distances is twice the log distance: rho doubles before Eq. 9's w = 1/(1 + rho^)
         return np.asarray(weights(2.0 * res.rho), np.float32), {}
     if name in ("classifier", "classifier-score"):

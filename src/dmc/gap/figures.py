@@ -59,11 +59,11 @@ def nn_histogram(result: KnnResult, path: "str | os.PathLike", title: str | None
 
 
 def score_histogram(result: KnnResult, path: "str | os.PathLike", title: str | None = None) -> Path:
-    """The distribution of rho (Eq. 8) and of w (Eq. 9) over the source data."""
+    """The distribution of rho (Eq. 7) and of w (Eq. 9) over the source data."""
     plt = _plt()
     fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.4))
     a.hist(result.rho, bins=80, color=SOURCE_COLOR, alpha=0.8)
-    a.set_xlabel("ρ (Eq. 8): high = far from target")
+    a.set_xlabel("ρ (Eq. 7): high = far from target")
     a.set_ylabel("source transitions")
     b.hist(result.scores, bins=80, color=TARGET_COLOR, alpha=0.8)
     b.set_xlabel("w = 1 / (1 + ρ − min ρ) (Eq. 9): high = close to target")

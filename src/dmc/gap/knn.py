@@ -1,4 +1,4 @@
-"""The paper's k-NN domain-gap score (Sec. 5.1): rho (Eq. 8), the weight w (Eq. 9), the KL estimate (Eq. 7).
+"""The paper's k-NN domain-gap score (Sec. 5.1): rho (Eq. 7), the weight w (Eq. 9), the KL estimate (Eq. 6).
 
 For a source transition x = s ++ a ++ s', rho is log of its k-th nearest-neighbour distance in the
 target set minus log of that in the source set (itself excluded). It is small where the target data
@@ -28,7 +28,7 @@ ESTIMATORS = ("knn", "knn-conditional")
 class KnnResult:
     """Scores for N source transitions against a target set.
 
-    ``scores`` is w (Eq. 9), in (0, 1], high = close to the target. ``rho`` is Eq. 8 (for the
+    ``scores`` is w (Eq. 9), in (0, 1], high = close to the target. ``rho`` is Eq. 7 (for the
     conditional estimator, rho_sas - rho_sa), high = far from the target. ``nu_target`` and
     ``nu_source`` are the k-th neighbour distances on s ++ a ++ s'; ``nn_source_target`` and
     ``nn_target_target`` the nearest-neighbour distances of Fig. 2.
@@ -48,7 +48,7 @@ class KnnResult:
         return len(self.scores)
 
     def summary(self) -> dict:
-        """JSON-ready statistics of rho and w, and the KL estimate of Eq. 7."""
+        """JSON-ready statistics of rho and w, and the KL estimate of Eq. 6."""
         return {
             "n_source": int(self.config["n_source"]),
             "n_target": int(self.config["n_target"]),
@@ -77,7 +77,7 @@ def weights(rho: np.ndarray) -> np.ndarray:
 def kl_estimate(nu_target: np.ndarray, nu_source: np.ndarray, dim: int, n_target: int) -> float:
     """Wang et al.'s k-NN estimate of KL(P_src || P_tar): d/N sum log(nu_tar/nu_src) + log(M/(N-1))."""
     n = len(nu_source)
-    return float(dim * np.mean(np.log(nu_target) - np.log(nu_source)) + math.log(n_target / (n - 1)))  # Eq. 7
+    return float(dim * np.mean(np.log(nu_target) - np.log(nu_source)) + math.log(n_target / (n - 1)))  # Eq. 6
 
 
 def check_features(x: np.ndarray, name: str) -> np.ndarray:
@@ -113,9 +113,12 @@ def knn_gap_arrays(
     search: SearchConfig | None = None,
     quiet: bool = False,
     stats: tuple[np.ndarray, np.ndarray] | None = None,
+    source_k: int | None = None,
 ) -> KnnResult:
     """The k-NN score on raw feature matrices (rows = points). ``stats``: (mean, std) to standardise
-    with instead of the source's own. See ``knn_scores`` for the rest."""
+    with instead of the source's own. ``source_k``: the neighbour rank on the source side (default
+    ``k``; the official code's zero-based ``D[:, 4]`` with the self-match at index 0 is the 4th other
+    source point against the 5th target point, ``source_k = k - 1``). See ``knn_scores`` for the rest."""
     xs = check_features(x_source, "source")
     xt = check_features(x_target, "target")
     if xs.shape[1] != xt.shape[1]:
@@ -124,6 +127,9 @@ def knn_gap_arrays(
     if not isinstance(k, (int, np.integer)) or isinstance(k, bool) or k < 1:
         raise DmcError(f"k must be a positive integer, got {k!r}")
     k = int(k)
+    ks = k if source_k is None else int(source_k)
+    if not 1 <= ks <= k:
+        raise DmcError(f"source_k must be in 1..k={k}, got {source_k!r}")
     if len(xt) < k:
         raise DmcError(f"the target set has {len(xt)} points, fewer than k={k}")
     if len(xs) < k + 1:
@@ -143,12 +149,12 @@ def knn_gap_arrays(
     d_tar, info_t = knn_distances(xs, xt, k, cfg, desc="source -> target")
     d_src, info_s = knn_distances(xs, None, k, cfg, desc="source -> source")
     nn_tt = knn_distances(xt, None, 1, cfg, desc="target -> target")[0][:, 0] if len(xt) >= 2 else np.zeros(0)
-    zeros = {"target": int((d_tar[:, k - 1] < floor).sum()), "source": int((d_src[:, k - 1] < floor).sum())}
+    zeros = {"target": int((d_tar[:, k - 1] < floor).sum()), "source": int((d_src[:, ks - 1] < floor).sum())}
     nu_t = np.maximum(d_tar[:, k - 1], floor)
-    nu_s = np.maximum(d_src[:, k - 1], floor)
-    rho = np.log(nu_t) - np.log(nu_s)  # Eq. 8
+    nu_s = np.maximum(d_src[:, ks - 1], floor)
+    rho = np.log(nu_t) - np.log(nu_s)  # Eq. 7
     config = {
-        "k": k, "standardize": bool(standardize), "metric": "l2 (not squared)", "dim": int(xs.shape[1]),
+        "k": k, **({"source_k": ks} if ks != k else {}), "standardize": bool(standardize), "metric": "l2 (not squared)", "dim": int(xs.shape[1]),
         "n_source": int(len(xs)), "n_target": int(len(xt)), "exact": bool(exact),
         "search": {"source_to_target": info_t, "source_to_source": info_s},
         "distance_floor": floor, "floored_distances": zeros,
@@ -169,6 +175,7 @@ def knn_scores(
     exact: bool = False,
     search: SearchConfig | None = None,
     quiet: bool = False,
+    source_k: int | None = None,
 ) -> KnnResult:
     """Score every source transition by how close it is to the target data (Sec. 5.1).
 
@@ -195,7 +202,7 @@ def knn_scores(
             search = dataclasses.replace(search, nprobe_factor=2)
     xs, xt = source.sas(), target.sas()
     stats = source_standardizer(xs) if standardize else None
-    res = knn_gap_arrays(xs, xt, k, standardize, exact, search, quiet, stats)
+    res = knn_gap_arrays(xs, xt, k, standardize, exact, search, quiet, stats, source_k)
     cfg = {"estimator": estimator, "features": "s+a+s'", **res.config}
     if estimator == "knn":
         return KnnResult(res.scores, res.rho, cfg, res.nu_target, res.nu_source, res.nn_source_target,
@@ -203,7 +210,7 @@ def knn_scores(
     n_sa = source.obs_dim + source.action_dim
     sa_stats = None if stats is None else (stats[0][:n_sa], stats[1][:n_sa])
     sa = knn_gap_arrays(xs[:, :n_sa], xt[:, :n_sa], k, standardize, exact, search, quiet, sa_stats)
-    rho = res.rho - sa.rho  # the dynamics part: rho_sas - rho_sa (Eq. 8 on both feature sets)
+    rho = res.rho - sa.rho  # the dynamics part: rho_sas - rho_sa (Eq. 7 on both feature sets)
     cfg["features"] = "s+a+s' minus s+a"
     cfg["search"]["sa_source_to_target"] = sa.config["search"]["source_to_target"]
     cfg["search"]["sa_source_to_source"] = sa.config["search"]["source_to_source"]
