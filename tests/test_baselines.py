@@ -320,6 +320,23 @@ def test_the_target_only_reference_never_sees_the_source(files, tmp_path):
     assert curves["iql", "a"] != curves["iql", "b"]
 
 
+def test_a_target_only_run_never_makes_or_loads_the_source(files, tmp_path, monkeypatch):
+    """No source file given and none made: iql-target reads the target alone (the record says so)."""
+    import dmc.experiments.pipeline as pipeline
+
+    def no_source(*a, **k):
+        raise AssertionError("a target-only run asked for a source dataset")
+
+    monkeypatch.setattr(pipeline, "dataset_path", no_source)
+    p = get_run_profile("demo", **TINY)
+    rec = run("hopper-gravity-m-m", "iql-target", p, seed=0, target=files / "target.hdf5", runs_dir=tmp_path,
+              quiet=True)
+    assert rec["inputs"]["source"] is None and rec["source_file"] is None
+    with_source = run("hopper-gravity-m-m", "iql-target", p, seed=0, source=files / "source.hdf5",
+                      target=files / "target.hdf5", runs_dir=tmp_path, name="given", quiet=True)
+    assert with_source["curve"] == rec["curve"]  # the source never mattered
+
+
 def test_bc_target_is_iql_target_at_beta_zero(files, tmp_path):
     """bc-target is the same run as iql-target with learner.beta=0, under the plain profile's name
     (so it is a column of its own in the tables); setting its beta otherwise is refused."""

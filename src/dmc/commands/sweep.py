@@ -28,6 +28,11 @@ def register(sub) -> None:
     p.add_argument("--publish", metavar="DIR", help="also write each finished record to DIR/<profile>/<name>.json")
     add_target_dir(p)
     p.add_argument("--wandb", action="store_true", default=None, help="also log each run to W&B (offline by default)")
+    p.add_argument("--plan", action="store_true",
+                   help="print the predicted core-hours per task (from the stage times of the records in --plan-from) "
+                        "and the runs still to go, then exit without running")
+    p.add_argument("--plan-from", action="append", metavar="DIR",
+                   help="records to predict from (default: results/ and the sweep's runs)")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=run_cmd)
@@ -44,6 +49,8 @@ def run_cmd(args) -> int:
         spec = load_config(args.config, **flags)
     else:
         spec = make_spec("dmc sweep flags", **{k: v for k, v in flags.items() if v is not None})
+    if args.plan:
+        return plan_cmd(spec, args)
     summary = run_sweep(spec, quiet=args.quiet or args.json)
     if args.json:
         print_json(summary)
@@ -54,3 +61,21 @@ def run_cmd(args) -> int:
             print(f"  FAILED {f['name']} ({f['attempts']} attempts): {f['error']}")
         print(f"results: {summary['results']}  (dmc report {spec.out})")
     return 1 if summary["failed"] else 0
+
+
+def plan_cmd(spec, args) -> int:
+    """``dmc sweep --plan``: the grid's predicted cost, nothing run."""
+    from pathlib import Path
+
+    from dmc.experiments.costplan import format_plan, predict
+    from dmc.experiments.profiles import get_run_profile, parse_run_overrides
+    from dmc.experiments.sweep import plan
+
+    sources = args.plan_from or [p for p in ("results", str(Path(spec.out) / "runs")) if Path(p).exists()]
+    profile = get_run_profile(spec.profile, **parse_run_overrides(list(spec.overrides), spec.profile))
+    result = predict(plan(spec), profile, sources)
+    if args.json:
+        print_json(result)
+    else:
+        print(format_plan(result))
+    return 0

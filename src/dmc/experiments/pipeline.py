@@ -236,15 +236,23 @@ def _load_data_only(t: DataTask, source, target) -> dict:
             "hashes": {"source": out["source"][2], "target": out["target"][2]}}
 
 
-def _load_datasets(t: Task, p: RunProfile, source, target, quiet: bool, target_dir=None) -> dict:
+def _load_datasets(t: Task, p: RunProfile, source, target, quiet: bool, target_dir=None,
+                   use_source: bool = True) -> dict:
+    """The run's source and target. A target-only algorithm (``use_source`` False) never makes, loads or
+    hashes the source: its "source" is the target itself (both halves of every batch come from the
+    target), and the record's ``inputs.source`` is None."""
     if isinstance(t, DataTask):
         data = _load_data_only(t, source, target)
         _say(quiet, f"[datasets] source {data['src_path']} ({len(data['src'])}), target {data['tar_path']} "
                     f"({len(data['tar'])}); no simulator")
         return data
-    src, src_path, src_hash = _load_role(t.source_domain, t.source_quality, p, source, "source")
     tar, tar_path, tar_hash = _load_role(t.target_domain, t.target_quality, p, target, "target",
                                          target_dir=target_dir)
+    if not use_source:
+        _say(quiet, f"[datasets] target {tar_path} ({len(tar)}); no source (a target-only algorithm)")
+        return {"src": tar, "tar": tar, "src_path": None, "tar_path": tar_path,
+                "hashes": {"source": None, "target": tar_hash}}
+    src, src_path, src_hash = _load_role(t.source_domain, t.source_quality, p, source, "source")
     _say(quiet, f"[datasets] source {src_path} ({len(src)}), target {tar_path} ({len(tar)})")
     return {"src": src, "tar": tar, "src_path": src_path, "tar_path": tar_path,
             "hashes": {"source": src_hash, "target": tar_hash}}
@@ -397,7 +405,7 @@ def _record(t: Task, a: Algo, p: RunProfile, data: dict, prep: dict, res: dict, 
                                      "target_action_mse") if k in r}
                   for r in res["curve"]],
         "score_histograms": score_histograms(prep["scores"], prep["synth_scores"], a.estimator),
-        "stage_seconds": seconds, "inputs": prep["hashes"], "source_file": str(data["src_path"]),
+        "stage_seconds": seconds, "inputs": prep["hashes"], "source_file": None if data["src_path"] is None else str(data["src_path"]),
         "target_file": str(data["tar_path"]), "physics": _physics(t), "dmc_version": __version__, "stamp": stamp(),
         **(extra or {}),
     }
@@ -502,7 +510,7 @@ def run(task: "str | Task | None", algo: str = "dmc", profile: "str | RunProfile
     out = Path(runs_dir) / name
 
     t0 = time.time()
-    data = _load_datasets(t, p, source, target, quiet, target_dir)
+    data = _load_datasets(t, p, source, target, quiet, target_dir, a.use_source)
     seconds = {"datasets": time.time() - t0}
     with run_folder(out, manifest(t, a, p, seed, data)):
         prep = _prepare(t, a, p, seed, data, quiet)
@@ -550,7 +558,7 @@ def run_seeds(task: "str | Task | None", algo: str = "dmc", profile: "str | RunP
     a.knobs(p.learner_knobs())
     group = Path(runs_dir) / f"{t.name}-{a.name}-{p.name}-seeds{'-'.join(map(str, seeds))}"
     t0 = time.time()
-    data = _load_datasets(t, p, source, target, quiet, target_dir)
+    data = _load_datasets(t, p, source, target, quiet, target_dir, a.use_source)
     load_seconds = time.time() - t0
     names = [f"{t.name}-{a.name}-{p.name}-s{seed}" for seed in seeds]
     outs = [Path(runs_dir) / n for n in names]

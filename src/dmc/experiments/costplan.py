@@ -1,0 +1,123 @@
+"""What a sweep will cost before it runs: core-hours per task from the stage times of existing records.
+
+Each record's ``stage_seconds`` says what its datasets, scores, diffusion, prior and training took on
+one core. A job of the grid is predicted by the median of the records of the same robot, algorithm
+and learner-step count, falling back to the same robot and an algorithm of the same kind (with or
+without diffusion, with or without the source), then to the same algorithm on any robot, then to any
+record of that step count. Shared work is counted once: the source dataset of a robot once per
+grid (the largest ``datasets`` time seen for that robot: a made source, not a cached one), and under
+``stages_per="task"`` the cached stages (scores, diffusion, prior) once per (task, algorithm), by
+its first seed. Jobs whose ``result.json`` exists are done and cost nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+from collections import defaultdict
+from pathlib import Path
+
+STAGES = ("scores", "diffusion", "prior")
+
+
+def _records(paths) -> list[dict]:
+    out = []
+    for root in paths:
+        root = Path(root)
+        files = [root] if root.is_file() else sorted(root.rglob("*.json"))
+        for f in files:
+            try:
+                if f.stat().st_size > 20_000_000 or not f.is_file():
+                    continue
+                rec = json.loads(f.read_text())
+            except (OSError, ValueError, UnicodeDecodeError):
+                continue
+            if isinstance(rec, dict) and isinstance(rec.get("stage_seconds"), dict) and "task" in rec and "algo" in rec:
+                out.append(rec)
+    return out
+
+
+def _robot(task: str) -> str:
+    return str(task).split("-")[0]
+
+
+def _steps(rec: dict):
+    return (rec.get("budgets") or {}).get("iql_steps")
+
+
+def _kind(algo: str):
+    """What drives an algorithm's cost: diffusion or not, the source or not, a gap estimator or not."""
+    from dmc.experiments.algos import ALGOS
+
+    a = ALGOS.get(algo)
+    return None if a is None else ("kind", a.diffusion, a.use_source, a.estimator is None)
+
+
+def _median(values) -> float:
+    values = [float(v) for v in values if isinstance(v, (int, float))]
+    return statistics.median(values) if values else 0.0
+
+
+class CostModel:
+    """Per-stage medians of the records, looked up by (robot, algorithm, learner steps)."""
+
+    def __init__(self, records: list[dict]):
+        self.by_key: dict[tuple, list[dict]] = defaultdict(list)
+        self.making: dict[str, float] = defaultdict(float)
+        for r in records:
+            s = r["stage_seconds"]
+            self.by_key[_robot(r["task"]), r["algo"], _steps(r)].append(s)
+            self.by_key[_robot(r["task"]), _kind(r["algo"]), _steps(r)].append(s)
+            self.by_key[None, r["algo"], _steps(r)].append(s)
+            self.by_key[None, None, _steps(r)].append(s)
+            self.making[_robot(r["task"])] = max(self.making[_robot(r["task"])], float(s.get("datasets", 0) or 0))
+        self.n = len(records)
+
+    def stages(self, task: str, algo: str, steps) -> tuple[dict, str]:
+        """Median seconds of each stage for this job, and which records they come from."""
+        for key, what in (((_robot(task), algo, steps), "same robot and algorithm"),
+                          ((_robot(task), _kind(algo), steps), "same robot, an algorithm of the same kind"),
+                          ((None, algo, steps), "same algorithm, other robots"),
+                          ((None, None, steps), "any record of this step count")):
+            rows = self.by_key.get(key)
+            if rows:
+                names = {k for r in rows for k in r}
+                return {k: _median(r.get(k) for r in rows) for k in names}, f"{what} ({len(rows)} records)"
+        return {}, "no record"
+
+
+def predict(jobs, profile, paths) -> dict:
+    """The predicted core-seconds of ``jobs`` (``dmc.experiments.sweep.Job``) under ``profile``
+    (a ``RunProfile``), from the records under ``paths``: per task, per job and in all."""
+    model = CostModel(_records(paths))
+    per_task: dict[str, float] = {j.task: 0.0 for j in jobs}  # the grid's task order
+    rows, paid_stages, paid_robots = [], set(), set()
+    for job in sorted(jobs, key=lambda j: j.seed):  # a task's first seed pays its stages
+        done = (job.folder / "result.json").exists()
+        med, basis = model.stages(job.task, job.algo, profile.iql_steps)
+        seconds = 0.0
+        if not done:
+            seconds += med.get("train", 0.0)
+            stage_key = (job.task, job.algo) if profile.stages_per == "task" else (job.task, job.algo, job.seed)
+            if stage_key not in paid_stages:
+                seconds += sum(med.get(k, 0.0) for k in STAGES)
+                paid_stages.add(stage_key)
+            if _robot(job.task) not in paid_robots:
+                seconds += model.making.get(_robot(job.task), 0.0)
+                paid_robots.add(_robot(job.task))
+        per_task[job.task] += seconds
+        rows.append({"name": job.name, "done": done, "seconds": seconds, "basis": basis})
+    return {"records": model.n, "jobs": rows, "tasks": dict(per_task), "core_hours": sum(per_task.values()) / 3600}
+
+
+def format_plan(plan: dict) -> str:
+    lines = [f"predicted from {plan['records']} records' stage times (one core each):"]
+    for task, s in plan["tasks"].items():
+        n = sum(1 for j in plan["jobs"] if j["name"].startswith(task + "-") and not j["done"])
+        lines.append(f"  {task:28s} {n:3d} runs to go  {s / 3600:6.2f} core-hours")
+    todo = sum(1 for j in plan["jobs"] if not j["done"])
+    guesses = sorted({j["basis"] for j in plan["jobs"] if not j["done"] and not j["basis"].startswith("same robot")})
+    lines.append(f"  in all: {todo} runs to go, {plan['core_hours']:.1f} core-hours")
+    for g in guesses:
+        lines.append(f"  (some jobs have no record of their own robot and algorithm: {g})")
+    return "\n".join(lines)

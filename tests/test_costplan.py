@@ -1,0 +1,58 @@
+"""``dmc sweep --plan``: a grid's core-hours from the stage times of existing records."""
+
+from __future__ import annotations
+
+import json
+
+from dmc.cli import main
+from dmc.experiments.costplan import predict
+from dmc.experiments.profiles import get_run_profile
+from dmc.experiments.sweep import make_spec, plan
+
+
+def _record(folder, task, algo, seed, **stages):
+    rec = {"task": task, "algo": algo, "seed": seed, "profile": "cpu", "budgets": {"iql_steps": 60000},
+           "stage_seconds": stages}
+    (folder / f"{task}-{algo}-s{seed}.json").write_text(json.dumps(rec))
+
+
+def test_the_plan_counts_shared_work_once_and_skips_what_is_done(tmp_path):
+    recs = tmp_path / "records"
+    recs.mkdir()
+    _record(recs, "hopper-gravity-m-m", "dmc", 0, datasets=300, scores=60, diffusion=600, prior=200, train=1000)
+    _record(recs, "hopper-gravity-m-m", "dmc", 1, datasets=2, scores=60, diffusion=600, prior=200, train=1200)
+    _record(recs, "hopper-kinematic-m-m", "iql", 0, datasets=1, train=500)
+    spec = make_spec("test", tasks=["hopper-gravity-m-m", "hopper-kinematic-m-m"], algos=["dmc", "iql"],
+                     seeds=[0, 1], out=str(tmp_path / "sweep"))
+    jobs = plan(spec)
+    cpu = get_run_profile("cpu")
+    got = predict(jobs, cpu, [recs])
+    by = {j["name"]: j["seconds"] for j in got["jobs"]}
+    # the first job of the grid pays the robot's source (the largest datasets time, 300 s) once
+    assert by["hopper-gravity-m-m-dmc-cpu-s0"] == 300 + 60 + 600 + 200 + 1100  # stages once per task...
+    assert by["hopper-gravity-m-m-dmc-cpu-s1"] == 1100  # ...the second seed trains only (median 1100)
+    assert by["hopper-kinematic-m-m-iql-cpu-s0"] == 500
+    # dmc on hopper-kinematic has no record of its own: the same robot and algorithm's are used
+    assert by["hopper-kinematic-m-m-dmc-cpu-s0"] == 60 + 600 + 200 + 1100
+    assert abs(got["core_hours"] * 3600 - sum(by.values())) < 1e-6
+    # stages per run: every seed pays its stages
+    per_run = predict(jobs, get_run_profile("cpu", stages_per="run"), [recs])
+    assert {j["name"]: j["seconds"] for j in per_run["jobs"]}["hopper-gravity-m-m-dmc-cpu-s1"] == 860 + 1100
+    # a finished run costs nothing
+    done = jobs[0].folder
+    done.mkdir(parents=True)
+    (done / "result.json").write_text("{}")
+    again = {j["name"]: j for j in predict(jobs, cpu, [recs])["jobs"]}
+    assert again[jobs[0].name]["done"] and again[jobs[0].name]["seconds"] == 0
+
+
+def test_sweep_plan_prints_and_runs_nothing(tmp_path, capsys):
+    recs = tmp_path / "records"
+    recs.mkdir()
+    _record(recs, "hopper-gravity-m-m", "iql", 0, datasets=10, train=3600)
+    out = tmp_path / "sweep"
+    assert main(["sweep", "--tasks", "hopper-gravity-m-m", "--algos", "iql", "--seeds", "0,1", "--out", str(out),
+                 "--plan", "--plan-from", str(recs)]) == 0
+    text = capsys.readouterr().out
+    assert "2 runs to go" in text and "2.0 core-hours" in text
+    assert not (out / "runs").exists()
