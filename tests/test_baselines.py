@@ -228,7 +228,7 @@ def test_a_stopped_transport_scores_stage_resumes_and_leaves_only_its_scores(tmp
 
             def counted(x, y):
                 if len(solved) == stop_after:
-                    raise KeyboardInterrupt  # the session ends mid-stage
+                    raise KeyboardInterrupt  # the process is stopped mid-stage
                 solved.append(len(x))
                 return solve(x, y)
             return counted

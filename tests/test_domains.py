@@ -130,3 +130,25 @@ def test_domains_cli_json(capsys):
     assert by["walker2d-gravity"]["reference"] == {"random": 10.079, "expert": 5194.713}
     assert any(e.get("joint") == "bthigh" for e in by["halfcheetah-kinematic"]["edits"])
     assert by["hopper-source"]["reference"]["expert"] == 3234.3
+
+
+def test_every_domain_is_a_gymnasium_id_after_import_dmc():
+    import gymnasium as gym
+
+    import dmc  # noqa: F401  (registers the ids)
+    from dmc.domains import DOMAINS, make_env
+    from dmc.gym_ids import DOMAIN_NAMES, gym_id
+
+    assert DOMAIN_NAMES == tuple(DOMAINS)
+    assert gym_id("hopper-gravity") == "dmc/hopper-gravity-v0"
+    assert gym_id("hopper-gravity@native") == "dmc/hopper-gravity-native-v0"
+    for name in ("dmc/hopper-gravity-v0", "dmc/hopper-gravity-native-v0"):
+        env = gym.make(name)
+        ref = make_env("hopper-gravity" if "native" not in name else "hopper-gravity@native")
+        assert env.spec.max_episode_steps == 1000
+        assert env.unwrapped.model.opt.gravity[2] == ref.unwrapped.model.opt.gravity[2] == -4.905
+        o1, _ = env.reset(seed=3)
+        o2, _ = ref.reset(seed=3)
+        np.testing.assert_array_equal(o1, o2)
+        a = np.full(env.action_space.shape, 0.3, np.float32)
+        np.testing.assert_array_equal(env.step(a)[0], ref.step(a)[0])

@@ -266,7 +266,7 @@ def test_the_loop_keeps_each_seeds_best_actor_across_a_resume(random_policy_file
 
 def test_a_resumed_run_says_where_it_resumed_and_its_clock_spans_both_processes(random_policy_files, tmp_path,
                                                                                 monkeypatch):
-    """A long run trains across sessions: its curve's "seconds" must add the sessions up, not restart."""
+    """A long run trains across processes: its curve's "seconds" must add them up, not restart."""
     import types
 
     import dmc.train.loop as loop

@@ -143,7 +143,7 @@ def test_a_stage_being_computed_makes_the_second_process_wait_and_reuse_it(tmp_p
 def test_corrupted_cached_scores_and_prior_are_recomputed_in_a_run(random_policy_files, profile, tmp_path, capsys):
     first = _run(random_policy_files, profile, tmp_path, algo="dmc-k", name="a")
     capsys.readouterr()
-    from dmc.paths import dmc_home  # the stages live in the session's DMC_HOME
+    from dmc.paths import dmc_home  # the stages live in the test run's DMC_HOME
 
     damaged = []
     for stage, fname in (("scores", "scores.npy"), ("prior", "cvae.msgpack")):
@@ -332,4 +332,4 @@ def test_a_run_in_run_cache_commits_what_a_resume_needs(random_policy_files, pro
     assert (clone / "long" / "checkpoint.msgpack").stat().st_mtime_ns == ckpt, "the clone trained again"
     assert "resumed" not in rec and again["resumed"]["at_step"] == profile.iql_steps  # the record says so
     last = json.loads((repo / "run-cache" / "long" / "metrics.jsonl").read_text().splitlines()[-1])
-    assert again["resumed"]["train_seconds_all_sessions"] == last["seconds"] > 0
+    assert again["resumed"]["train_seconds_total"] == last["seconds"] > 0

@@ -411,7 +411,7 @@ def _record(t: Task, a: Algo, p: RunProfile, data: dict, prep: dict, res: dict, 
     }
     if res.get("resumed_at"):  # stage_seconds["train"] is this process's share; the curve's clock spans all
         record["resumed"] = {"at_step": res["resumed_at"],
-                             "train_seconds_all_sessions": res["curve"][-1].get("seconds") if res["curve"] else None}
+                             "train_seconds_total": res["curve"][-1].get("seconds") if res["curve"] else None}
     if isinstance(t, DataTask):  # no simulator: the offline diagnostics are the record's curve
         record["evaluation"] = NO_SIMULATOR
         record["curve"] = [{k: r[k] for k in OFFLINE_KEYS if k in r} for r in res["curve"]]

@@ -15,7 +15,7 @@ inside a chunk are unchanged. Features are the raw s ++ a ++ s', as in the offic
 
 On one CPU core a 1M-row source takes one to two hours, so ``ot_deviation(resume_dir=...)`` saves
 each chunk's d as it is solved and loads the chunks already there: a run stopped mid-way (the end of
-a session, a killed process) goes on from the last finished chunk, on this machine or another one
+a machine handed back, a killed process) goes on from the last finished chunk, on this machine or another one
 the folder was copied to.
 """
 

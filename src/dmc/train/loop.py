@@ -335,7 +335,7 @@ def train_offline_seeds(
     done = resumed_at = int(np.max(state.step))
     bar = tqdm(total=cfg.steps, initial=done, disable=quiet, desc="train" if n == 1 else f"train x{n} seeds",
                unit="step")
-    # a row's "seconds" is the training time up to it, summed over the sessions a resumed run ran in
+    # a row's "seconds" is the training time up to it, summed over the processes a resumed run ran in
     before = [c[-1].get("seconds", 0.0) if c else 0.0 for c in curves]
     t0 = time.time()
     while done < cfg.steps:
