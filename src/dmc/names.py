@@ -34,6 +34,12 @@ def _reason(value: str) -> str | None:
     return None
 
 
+def name_problem(value) -> str | None:
+    """Why ``value`` is not a valid name (None: it is), without repeating the value: a report lists the
+    reason beside a record whose value is markup it must not render."""
+    return "it is not a string" if not isinstance(value, str) else _reason(value)
+
+
 def check_name(value: str, what: str) -> str:
     """``value`` if it is safe as a single file or folder name, else a DmcError naming ``what`` and the value.
 

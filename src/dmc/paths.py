@@ -6,9 +6,12 @@ import contextlib
 import fcntl
 import hashlib
 import os
+import stat
 import tempfile
 import time
 from pathlib import Path
+
+from dmc.errors import DmcError
 
 
 def dmc_home() -> Path:
@@ -117,3 +120,81 @@ def file_sha256(path: "str | os.PathLike", chunk: int = 1 << 20) -> str:
         while block := f.read(chunk):
             h.update(block)
     return h.hexdigest()
+
+
+# ---- bounded reads and outputs that never replace inputs -------------------------------------------
+
+RECORD_LIMIT = 50 * 2**20  # one JSON file a report or an eval reads (a run record is ~10 KB)
+
+
+class NotReadable(DmcError):
+    """``read_bounded`` refused a file; ``reason`` says why without the path (for a report's skip list)."""
+
+    def __init__(self, path, reason: str):
+        super().__init__(f"{path}: {reason}")
+        self.path, self.reason = path, reason
+
+
+def _file_kind(mode: int) -> str:
+    for test, name in ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a named pipe (FIFO)"),
+                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "an unknown kind of file"
+
+
+def read_bounded(path: "str | os.PathLike", limit: int = RECORD_LIMIT) -> bytes:
+    """The bytes of ``path`` if it is a regular file (a symlink to one is fine) of at most ``limit`` bytes,
+    else ``NotReadable``. Why: a FIFO blocks its reader forever and ``/dev/zero`` never ends, so a report
+    or an eval pointed at one would hang or eat the memory; the file is opened non-blocking and checked
+    before anything is read."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)  # a FIFO with no writer must not block the open
+    except OSError as e:
+        raise NotReadable(path, f"cannot read ({e.strerror})") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise NotReadable(path, f"{_file_kind(st.st_mode)}, not a regular file: not read")
+        if st.st_size > limit:
+            raise NotReadable(path, f"{st.st_size} bytes, over the limit of {limit} bytes: not read")
+        with os.fdopen(os.dup(fd), "rb") as f:
+            data = f.read(limit + 1)
+        if len(data) > limit:  # it grew while being read
+            raise NotReadable(path, f"over the limit of {limit} bytes: not read")
+        return data
+    finally:
+        os.close(fd)
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return os.path.samefile(a, b)  # hard links and symlinks too
+    except OSError:  # one of them does not exist (yet): compare where they would be
+        return a.resolve() == b.resolve()
+
+
+def check_output(path: "str | os.PathLike", inputs, flag: str = "--out", force: bool = False,
+                 kind: "tuple[str, object] | None" = None) -> Path:
+    """``path`` as an output of a command that reads ``inputs`` ({"--source": path, ...}, or (name, path)
+    pairs), or a DmcError.
+
+    Why: a slip of the keyboard (``--out`` naming the source) must never replace the data a command reads,
+    nor a file some other tool made. An output that is one of the inputs (``os.path.samefile``, or the same
+    resolved path) is always refused; an existing file that is not a regular file is refused; and with
+    ``kind = (description, is_ours)``, an existing file for which ``is_ours(path)`` is false (not a file of
+    the kind this command makes) is refused unless ``force``."""
+    out = Path(path)
+    for name, value in (inputs.items() if isinstance(inputs, dict) else inputs):
+        if value is not None and _same_file(out, Path(value)):
+            raise DmcError(f"{flag} {path} is the same file as {name} {value}: an output never replaces an input; "
+                           f"give another {flag}")
+    if not out.exists():
+        return out
+    if not out.is_file():  # a folder, a FIFO, a device
+        raise DmcError(f"{flag} {path}: exists and is {_file_kind(os.stat(out).st_mode)}; expected a file name")
+    if kind is not None and not force and not kind[1](out):
+        raise DmcError(f"{flag} {path}: exists and is not {kind[0]}, so it would be replaced; give --force to "
+                       f"replace it, or another {flag}")
+    return out

@@ -5,7 +5,8 @@ Every finished ``dmc run`` writes into its run folder
 
   policy.safetensors       the final actor
   policy_best.safetensors  the actor at the evaluation with the highest normalized score
-  policy.json              the card: what it was trained on and how, and how to rebuild it
+  policy.json              the card: what it was trained on and how, and how to rebuild it, and the
+                           sha256 of each weights file (``sha256``), which ``load_policy`` checks
 
 The tensors are the Flax parameters of ``dmc.agents.networks.GaussianActor`` flattened with ".":
 ``MLP_0.dense_<i>.kernel`` (in, out) and ``.bias``, ReLU between the layers, ``tanh`` on the last
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import hashlib
 import json
 import os
 import re
@@ -30,7 +32,7 @@ import numpy as np
 from dmc.benchmark.policies import actor_tensors
 from dmc.errors import DmcError
 from dmc.evaluate import EVAL_SEED, evaluate_policy
-from dmc.paths import atomic_path, write_text_atomic
+from dmc.paths import NotReadable, atomic_path, file_sha256, read_bounded, write_text_atomic
 
 POLICY_FILE = "policy.safetensors"
 BEST_FILE = "policy_best.safetensors"
@@ -38,6 +40,7 @@ CARD_FILE = "policy.json"
 FORMAT = "dmc-policy/1"
 META_KEY = "dmc_policy"  # the one safetensors metadata entry: {"format", "which", "card"} as JSON
 MAX_EPISODE_STEPS = 1000  # evaluate_policy's episode length, the one the training loop evaluates with
+POLICY_LIMIT = 256 * 2**20  # the largest policy file read (a 256 x 256 actor is ~300 KB)
 
 _KERNEL = re.compile(r"MLP_0\.dense_(\d+)\.kernel")
 
@@ -121,11 +124,13 @@ def export_policy(folder: "str | Path", actor_params, card: dict, best_params=No
 
     The card gets the actor's obs_dim, act_dim, hidden sizes and network facts, read off the tensors.
     Without ``best_params`` (a run resumed from a checkpoint of an older dmc, which kept no best actor)
-    no best file is written, an old one is removed, and the card's ``best.file`` is null."""
+    no best file is written, an old one is removed, and the card's ``best.file`` is null.
+    ``policy.json`` (not the card inside each file, which cannot hold its own file's hash) also gets
+    ``sha256``: {file name: sha256} of each weights file written, so a changed file is refused on load."""
     folder = Path(folder)
     tensors = actor_tensors(actor_params)
     arch = _architecture(tensors, folder / POLICY_FILE)
-    card = {**card, **arch}
+    card = {**{k: v for k, v in card.items() if k != "sha256"}, **arch}
     card.setdefault("obs_norm", None)
     card["final"] = {**card.get("final", {}), "file": POLICY_FILE}
     card["best"] = dict(card.get("best", {}))
@@ -140,6 +145,7 @@ def export_policy(folder: "str | Path", actor_params, card: dict, best_params=No
         card["best"]["file"] = BEST_FILE
         _write_safetensors(folder / BEST_FILE, best_tensors, "best", card)
     _write_safetensors(folder / POLICY_FILE, tensors, "final", card)
+    card["sha256"] = {name: file_sha256(folder / name) for name in (POLICY_FILE, card["best"]["file"]) if name}
     write_text_atomic(folder / CARD_FILE, json.dumps(card, indent=2))
     return card
 
@@ -216,19 +222,56 @@ def _policy_file(path: Path, best: bool) -> Path:
     return path
 
 
+def _card_beside(file: Path) -> dict | None:
+    """The card ``policy.json`` beside ``file`` (None where there is none); read bounded, as it may be anything."""
+    path = file.parent / CARD_FILE
+    if not path.exists():
+        return None
+    try:
+        card = json.loads(read_bounded(path))
+    except NotReadable as e:
+        raise DmcError(str(e)) from None
+    except ValueError:
+        raise DmcError(f"{path}: unreadable policy card (not JSON)") from None
+    if not isinstance(card, dict):
+        raise DmcError(f"{path}: unreadable policy card (not a JSON object)")
+    return card
+
+
+def _safetensors(data: bytes) -> tuple[dict, dict]:
+    """(tensors, metadata) of a safetensors file's bytes: the bytes whose sha256 was checked are the ones used."""
+    from safetensors.numpy import load
+
+    tensors = load(data)
+    header = json.loads(data[8:8 + int.from_bytes(data[:8], "little")])
+    return tensors, header.get("__metadata__") or {}
+
+
 def load_policy(path: "str | os.PathLike", best: bool = False) -> Policy:
     """An exported policy: ``path`` is a policy ``.safetensors`` file or a run folder (its
     ``policy.safetensors``, or with ``best`` its ``policy_best.safetensors``).
 
+    Where the card ``policy.json`` beside the file records the file's sha256 (``sha256``, written by
+    ``export_policy``), the file must still have it: a flipped bit would change every action silently.
+    Policies exported before the card had it load unchecked. Only a regular file of at most
+    ``POLICY_LIMIT`` bytes is read (a FIFO or ``/dev/zero`` is refused, not read).
+
     Returns a ``Policy``: ``policy(obs) -> action`` on NumPy, deterministic, with ``.card``."""
     file = _policy_file(Path(path), best)
     try:
-        from safetensors import safe_open
-
-        with safe_open(str(file), framework="np") as f:
-            meta = f.metadata() or {}
-            tensors = {k: f.get_tensor(k) for k in f.keys()}
-    except Exception as e:  # SafetensorError for a truncated or foreign file, OSError, ...
+        data = read_bounded(file, POLICY_LIMIT)
+    except NotReadable as e:
+        raise DmcError(str(e)) from None
+    beside = _card_beside(file)
+    sums = (beside or {}).get("sha256")
+    expected = sums.get(file.name) if isinstance(sums, dict) else None
+    if expected is not None and (got := hashlib.sha256(data).hexdigest()) != expected:
+        raise DmcError(f"{file}: sha256 {got[:16]}... differs from the {str(expected)[:16]}... that its card "
+                       f"{file.parent / CARD_FILE} recorded at export: the weights changed since (a damaged or "
+                       "replaced file); restore the file, or rerun the run's dmc run to export it again")
+    try:
+        tensors, meta = _safetensors(data)
+    except Exception as e:  # SafetensorError for a truncated or foreign file, a header that is not JSON, ...
         raise DmcError(f"{file}: not a readable safetensors file ({type(e).__name__}: {e})") from None
     which, card = None, {}
     if META_KEY in meta:
@@ -237,11 +280,10 @@ def load_policy(path: "str | os.PathLike", best: bool = False) -> Policy:
             which, card = info.get("which"), info.get("card") or {}
         except (ValueError, AttributeError):
             raise DmcError(f"{file}: its {META_KEY} metadata is not the JSON dmc writes") from None
-    elif (file.parent / CARD_FILE).exists():  # a file written without the metadata: the card beside it
-        try:
-            card = json.loads((file.parent / CARD_FILE).read_text())
-        except ValueError:
-            raise DmcError(f"{file.parent / CARD_FILE}: unreadable policy card (not JSON)") from None
+        if expected is not None:  # the card beside it, checked: the file's card with its checksums
+            card = {**card, "sha256": sums}
+    elif beside is not None:  # a file written without the metadata: the card beside it
+        card = beside
         which = {BEST_FILE: "best", POLICY_FILE: "final"}.get(file.name)
     return Policy(file, tensors, card, which)
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dmc.commands import non_negative_int, positive_int, print_json
+from dmc.commands import MADE_DATASET, add_force, non_negative_int, positive_int, print_json
 
 
 def register(sub) -> None:
@@ -30,6 +30,7 @@ def register(sub) -> None:
     make.add_argument("--episodes", type=positive_int, help="whole episodes instead of --size")
     make.add_argument("--seed", type=non_negative_int, default=0)
     make.add_argument("--out", help="output .hdf5/.h5 (HDF5) or .npz, by its extension (default: into the cache)")
+    add_force(make)
     make.add_argument("--json", action="store_true")
     make.set_defaults(func=run_make)
 
@@ -81,8 +82,12 @@ def run_check(args) -> int:
 
 
 def run_make(args) -> int:
-    from dmc.benchmark.make import make_dataset
+    from dmc.benchmark.make import make_dataset, out_format
+    from dmc.paths import check_output
 
+    if args.out:
+        out_format(args.out)  # a folder or a wrong extension is said first
+        check_output(args.out, {}, force=args.force, kind=MADE_DATASET)
     path, summary = make_dataset(args.domain, args.quality, size=args.size, episodes=args.episodes,
                                  seed=args.seed, out=args.out)
     if args.json:

@@ -12,7 +12,7 @@ import json
 import time
 from pathlib import Path
 
-from dmc.commands import non_negative_int, positive_int, print_json
+from dmc.commands import SYNTHETIC_FILE, add_force, non_negative_int, positive_int, print_json
 
 
 def register(sub) -> None:
@@ -29,9 +29,27 @@ def register(sub) -> None:
     p.add_argument("--set", action="append", metavar="FIELD=VALUE",
                    help="override a profile field, e.g. --set width=128 --set matmul_dtype=bfloat16 (repeatable)")
     p.add_argument("--model-out", help="also save the trained model (EMA weights, msgpack) here")
+    add_force(p)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
+
+
+def _is_model(path) -> bool:
+    """Whether ``path`` is a diffusion model file (``--model-out``'s kind)."""
+    from dmc.diffusion.generate import MODEL_FORMAT
+    from dmc.paths import read_bounded
+
+    try:
+        from flax import serialization
+
+        raw = serialization.msgpack_restore(read_bounded(path, 2**30))
+    except Exception:  # not msgpack, over 1 GiB, unreadable: not a model this command wrote
+        return False
+    return isinstance(raw, dict) and (raw.get("format") == MODEL_FORMAT or {"meta", "params"} <= raw.keys())
+
+
+MODEL_FILE = ("a diffusion model (dmc diffuse --model-out's)", _is_model)
 
 
 def _key(*parts) -> str:
@@ -49,8 +67,13 @@ def run(args) -> int:
     from dmc.data.load import dataset_location, dataset_sha256
     from dmc.diffusion import fit, generate, get_profile, read_scores, write_synthetic
     from dmc.diffusion.profiles import parse_overrides
-    from dmc.paths import dmc_home, file_sha256
+    from dmc.paths import check_output, dmc_home, file_sha256
 
+    inputs = {"--source": args.source, "--scores": args.scores}
+    if args.out:
+        check_output(args.out, {**inputs, "--model-out": args.model_out}, force=args.force, kind=SYNTHETIC_FILE)
+    if args.model_out:
+        check_output(args.model_out, inputs, "--model-out", force=args.force, kind=MODEL_FILE)
     overrides = parse_overrides(args.set)
     if args.train_steps is not None:
         overrides["train_steps"] = args.train_steps

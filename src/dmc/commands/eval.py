@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dmc.commands import non_negative_int, positive_int, print_json
+from dmc.commands import add_force, non_negative_int, positive_int, print_json
 
 
 def register(sub) -> None:
@@ -15,16 +15,29 @@ def register(sub) -> None:
     p.add_argument("--best", action="store_true", help="the run folder's best-evaluated actor (policy_best.safetensors)")
     p.add_argument("--video", metavar="FILE.mp4", help="also film one episode (evaluation episode 0's start) "
                    "offscreen (MUJOCO_GL=egl or osmesa; needs imageio-ffmpeg: pip install 'dmc[video]')")
+    add_force(p)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=eval_cmd)
 
 
+def _is_mp4(path) -> bool:
+    """An ISO media file (``ftyp`` box first), as ``record_video`` writes."""
+    with open(path, "rb") as f:  # check_output has made sure it is a regular file
+        return f.read(12)[4:8] == b"ftyp"
+
+
+VIDEO_FILE = ("an mp4 video", _is_mp4)
+
+
 def eval_cmd(args) -> int:
     from dmc.errors import DmcError
+    from dmc.paths import check_output
     from dmc.policy import evaluate, load_policy, record_video, video_encoder
 
     if args.video and not args.video.lower().endswith(".mp4"):
         raise DmcError(f"--video {args.video}: expected a file name ending in .mp4")
+    if args.video:
+        check_output(args.video, {"POLICY": args.policy}, "--video", force=args.force, kind=VIDEO_FILE)
     policy = load_policy(args.policy, best=args.best)
     if args.video:
         video_encoder()  # a missing encoder is said before any episode runs

@@ -7,7 +7,7 @@ import json
 import time
 from pathlib import Path
 
-from dmc.commands import non_negative_int, positive_int, print_json
+from dmc.commands import SCORE_FILE, add_force, non_negative_int, positive_int, print_json
 
 
 def register(sub) -> None:
@@ -28,6 +28,7 @@ def register(sub) -> None:
     p.add_argument("--oracle-sample", type=positive_int, help="simulate only this many random source transitions")
     p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--out", help="score file (.npz or .hdf5; default: into the cache)")
+    add_force(p)
     p.add_argument("--no-figures", action="store_true", help="do not save the PNG figures")
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -41,11 +42,13 @@ def run(args) -> int:
     from dmc.gap import SearchConfig, knn_scores, oracle_gap, oracle_metrics
     from dmc.gap.figures import save_figures
     from dmc.gap.io import save_scores
-    from dmc.paths import dmc_home
+    from dmc.paths import check_output, dmc_home
 
     t0 = time.time()
     if args.out and Path(args.out).suffix not in (".npz", ".hdf5", ".h5"):
         raise DmcError(f"--out {args.out}: expected a .npz or .hdf5 file name")
+    if args.out:
+        check_output(args.out, {"--source": args.source, "--target": args.target}, force=args.force, kind=SCORE_FILE)
     domain = args.domain or args.oracle_domain
     source = load(args.source, domain=domain)
     target = load(args.target, domain=domain)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from dmc.commands import print_json
+from dmc.commands import add_force, print_json
 
 
 def register(sub) -> None:
@@ -15,6 +15,7 @@ def register(sub) -> None:
     p.add_argument("--intro", metavar="FILE", help="Markdown placed after results.md's header")
     p.add_argument("--markdown", metavar="FILE", help="also write results.md to FILE (e.g. RESULTS.md), links "
                    "relative to it")
+    add_force(p)
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=report_cmd)
@@ -23,7 +24,8 @@ def register(sub) -> None:
 def report_cmd(args) -> int:
     from dmc.experiments.report import write_report
 
-    written = write_report(args.paths, args.out, quiet=args.quiet or args.json, intro=args.intro, markdown=args.markdown)
+    written = write_report(args.paths, args.out, quiet=args.quiet or args.json, intro=args.intro, markdown=args.markdown,
+                           force=args.force)
     for s in written["skipped"]:  # never dropped silently, and on stderr even with --json or --quiet
         print(f"skipped {s['from']}: {s['reason']}", file=sys.stderr)
     if args.json:

@@ -30,7 +30,8 @@ import numpy as np
 from dmc.errors import DmcError
 from dmc.experiments import aggregate as agg
 from dmc.experiments.tasks import SHORT_OF, parse_task
-from dmc.paths import write_text_atomic
+from dmc.names import ALLOWED, name_problem
+from dmc.paths import RECORD_LIMIT, NotReadable, check_output, read_bounded, write_text_atomic
 
 ALGO_ORDER = ("iql", "dara", "bosa", "srpo", "igdf", "otdf", "dmc")  # the paper's column order
 DISPLAY = {"iql": "IQL", "dara": "DARA", "bosa": "BOSA", "srpo": "SRPO", "igdf": "IGDF", "otdf": "OTDF", "dmc": "DmC"}
@@ -50,6 +51,7 @@ ABBREVIATIONS = "Half=Halfcheetah, Hopp=Hopper, m=medium, me=medium-expert, mr=m
 
 
 RECORD_FILES = ("result.json", "results.jsonl")  # where every value is meant to be a run record
+LINES_LIMIT = 10 * RECORD_LIMIT  # a .jsonl holds many records (a sweep's results.jsonl, ~10 KB a run)
 
 
 def _key(rec: dict) -> tuple:
@@ -82,6 +84,8 @@ def _run_problem(obj: dict) -> str | None:
         return f"seed is not an integer ({obj['seed']!r:.40})"
     if "profile" in obj and not isinstance(obj["profile"], str):
         return f"profile is not a name ({obj['profile']!r:.40})"
+    if (problem := _names_problem(obj)) is not None:
+        return problem
     ns = obj.get("normalized_score")
     if ns is None and isinstance(obj.get("evaluation"), str) and obj["evaluation"].startswith("none"):
         return "a run on data with no simulator: nothing was evaluated, so it has no normalized score"
@@ -94,6 +98,22 @@ def _run_problem(obj: dict) -> str | None:
             return f"normalized_score.{v} missing"
         if (p := _number_problem(ns[v], f"normalized_score.{v}")) is not None:
             return p
+    return None
+
+
+def _names_problem(obj: dict) -> str | None:
+    """Why a record's task, algo, profile, physics or string seed cannot go into a report (None: they can).
+
+    They are written as they are into results.md, results.tex and index.html, so each must be a plain name
+    (``dmc.names.check_name``'s rule; a profile may carry one ``@physics``): ``<script>``, a ``](javascript:``
+    link or ``\\input{...}`` never reaches a page. The reason leaves the value out, for the same reason."""
+    for k in ("task", "algo", "profile", "physics", "seed"):
+        value = obj.get(k)
+        if value is None or (k == "seed" and not isinstance(value, str)):
+            continue
+        for part in value.split("@", 1) if k == "profile" and isinstance(value, str) else [value]:
+            if (why := name_problem(part)) is not None:
+                return f"{k} is not a valid name: {why}; a name may use {ALLOWED}"
     return None
 
 
@@ -170,8 +190,11 @@ def _files(path: Path) -> list[Path]:
 def _read(path: Path, skip) -> list[tuple[object, str]]:
     """The JSON values in a file, each with where it came from ("file" or "file:line"); what cannot be
     read goes to ``skip(where, reason)``."""
-    try:
-        text = path.read_text()
+    try:  # only a regular file, of a bounded size: a FIFO or /dev/zero would hang the report or fill the memory
+        text = read_bounded(path, LINES_LIMIT if path.suffix == ".jsonl" else RECORD_LIMIT).decode()
+    except NotReadable as e:
+        skip(str(path), e.reason)
+        return []
     except (OSError, UnicodeDecodeError) as e:
         skip(str(path), f"cannot read ({e})")
         return []
@@ -226,6 +249,9 @@ def load_records(paths) -> tuple[list[dict], list[dict], list[dict], list[dict]]
             named = f == arg and f.suffix != ".jsonl"
             for obj, where in _read(f, skip):
                 if _is_failed(obj):
+                    if (problem := _names_problem(obj)) is not None:  # its names go into 'Failed runs'
+                        skip(where, problem)
+                        continue
                     try:
                         failed[_key(obj)] = {**obj, "_from": where}
                     except TypeError:  # an unhashable task/algo/seed
@@ -237,6 +263,8 @@ def load_records(paths) -> tuple[list[dict], list[dict], list[dict], list[dict]]
                             _number_problem(r["auroc"], f"rows[{i}].auroc")
                         if not (isinstance(r["domain"], str) and isinstance(r["estimator"], str)):
                             problem = f"rows[{i}]: domain or estimator is not a name"
+                        elif bad := [k for k in ("domain", "estimator") if name_problem(r[k])]:
+                            problem = f"rows[{i}]: {bad[0]} is not a valid name: {name_problem(r[bad[0]])}"
                         if problem:
                             skip(where, problem)
                         else:
@@ -882,14 +910,36 @@ def _figure_jobs(runs, estimators, tables, figdir: Path, aggs=()) -> list[tuple]
     return jobs
 
 
+def _is_report_md(path) -> bool:
+    with open(path, "rb") as f:  # check_output has made sure it is a regular file
+        return f.read(12) == b"# dmc report"
+
+
+REPORT_MD = ("a Markdown report (dmc report's: its first line is '# dmc report')", _is_report_md)
+
+
+def _check_outputs(paths, out: Path, intro, markdown, force: bool) -> None:
+    """Refuse, before anything is read or written, a report whose outputs would replace what it reads (the
+    records, the intro), a file where its folder goes, and a --markdown file that another tool made."""
+    inputs = [("the input", f) for arg in paths for f in _files(Path(arg))] + [("--intro", intro)]
+    if out.exists() and not out.is_dir():
+        raise DmcError(f"--out {out}: is a file; expected a folder for the report (results.md, index.html, ...)")
+    for name in ("results.csv", "results.md", "results.tex", "index.html", "aggregate.csv"):
+        check_output(out / name, inputs)
+    if markdown is not None:
+        check_output(markdown, inputs, "--markdown", force=force, kind=REPORT_MD)
+
+
 def write_report(paths, out: "str | os.PathLike" = "report", quiet: bool = True,
                  intro: "str | os.PathLike | None" = None, markdown: "str | os.PathLike | None" = None,
-                 reps: int = agg.DEFAULT_REPS, seed: int = 0) -> dict:
+                 reps: int = agg.DEFAULT_REPS, seed: int = 0, force: bool = False) -> dict:
     """Read records from ``paths`` and write results.csv/.md/.tex, aggregate.csv, the figures (PNG) and
     index.html under ``out``.
     ``intro``: a Markdown file placed after results.md's header (the commands, the reading of the results).
     ``markdown``: also write results.md there (e.g. RESULTS.md), its figure links relative to that file.
     ``reps``, ``seed``: the bootstrap resamples behind the aggregates' intervals (see ``aggregates``).
+    No output may be one of the files read, and an existing ``markdown`` file that is not a report is
+    replaced only with ``force`` (``dmc.paths.check_output``).
 
     Returns the paths written: {"csv", "md", "tex", "html", "aggregate_csv": str, "figures": [str, ...]},
     and "skipped": [{"from", "reason"}, ...], the records read but not counted (see ``load_records``) and the figures
@@ -898,13 +948,19 @@ def write_report(paths, out: "str | os.PathLike" = "report", quiet: bool = True,
     from tqdm import tqdm
 
     paths = [paths] if isinstance(paths, (str, os.PathLike)) else list(paths)
+    out = Path(out)
+    _check_outputs(paths, out, intro, markdown, force)
     runs, estimators, failed, skipped = load_records(paths)
     intro_text = ""
     if intro is not None:
-        if not Path(intro).is_file():
+        if not Path(intro).exists():
             raise DmcError(f"--intro {intro}: no such file")
-        intro_text = Path(intro).read_text()
-    out = Path(out)
+        try:
+            intro_text = read_bounded(intro).decode()
+        except NotReadable as e:
+            raise DmcError(f"--intro {e}") from None
+        except UnicodeDecodeError:
+            raise DmcError(f"--intro {intro}: not UTF-8 text") from None
     summary = summarize(runs)
     tables = _tables(summary)
     aggs = aggregates(runs, reps=reps, seed=seed)

@@ -26,10 +26,11 @@ from typing import Callable
 
 from dmc.errors import DmcError
 from dmc.names import check_name
-from dmc.paths import write_text_atomic
+from dmc.paths import NotReadable, read_bounded, write_text_atomic
 
 BACKENDS = ("local", "ray")
 FOLDER_KEYS = ("out", "publish")  # a sweep file's folders: relative, inside the current folder
+CONFIG_LIMIT = 2**20  # bytes of a sweep file (a grid of 72 tasks is ~3 KB)
 
 
 @dataclass(frozen=True)
@@ -91,6 +92,18 @@ def _as_tuple(value, key: str, source: str, kind=str) -> tuple:
         raise DmcError(f"{source}: {key!r} has a value that is not a valid {kind.__name__}: {value!r}") from None
 
 
+def _seeds(value, source: str) -> tuple[int, ...]:
+    """Seeds as whole numbers >= 0: ``0.5`` would be truncated, ``true`` read as 1, ``-1`` is no seed."""
+    seeds = []
+    for v in _as_tuple([value] if isinstance(value, (int, float)) else value, "seeds", source, lambda x: x):
+        if isinstance(v, str) and v.isascii() and v.isdigit():
+            v = int(v)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            raise DmcError(f"{source}: 'seeds' value {v!r}: expected an integer >= 0")
+        seeds.append(v)
+    return tuple(seeds)
+
+
 def _data_items(data, source: str) -> tuple:
     """``{task: {source: FILE, target: FILE}}`` (YAML) or ``(task, role, file)`` triples -> sorted triples."""
     if isinstance(data, dict):
@@ -120,7 +133,13 @@ def load_config(path: "str | os.PathLike", **flags) -> SweepSpec:
     if not path.exists():
         raise DmcError(f"sweep config {path} does not exist")
     try:
-        raw = yaml.safe_load(path.read_text()) or {}
+        raw = yaml.load(read_bounded(path, CONFIG_LIMIT).decode(), Loader=_loader()) or {}
+    except NotReadable as e:
+        raise DmcError(f"sweep config {e}") from None
+    except UnicodeDecodeError:
+        raise DmcError(f"sweep config {path}: not UTF-8 text") from None
+    except _Refused as e:
+        raise DmcError(f"sweep config {path}, line {e.line}: {e}") from None
     except yaml.YAMLError as e:
         raise DmcError(f"sweep config {path}: not valid YAML ({e})") from None
     if not isinstance(raw, dict):
@@ -137,6 +156,44 @@ def load_config(path: "str | os.PathLike", **flags) -> SweepSpec:
         s = raw.pop("set")
         raw["overrides"] = [f"{k}={v}" for k, v in s.items()] if isinstance(s, dict) else s
     return make_spec(str(path), **{**raw, **{k: v for k, v in flags.items() if v is not None}})
+
+
+class _Refused(Exception):
+    """YAML that parses but is not accepted in a sweep file; ``line`` is 1-based."""
+
+    def __init__(self, message: str, mark):
+        super().__init__(message)
+        self.line = mark.line + 1
+
+
+def _loader():
+    """``yaml.SafeLoader`` without anchors and aliases, whose mappings refuse a repeated key. Why: aliases
+    let a 1 KB file expand into billions of values (the "billion laughs"), and a repeated key would
+    silently replace the first (two ``tasks:`` lines run only the second grid)."""
+    import yaml
+
+    class SweepLoader(yaml.SafeLoader):
+        def compose_node(self, parent, index):
+            event = self.peek_event()
+            if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
+                raise _Refused("YAML anchors and aliases (&name, *name) are not accepted in a sweep file (they can "
+                               "expand a small file into billions of values); write the values out", event.start_mark)
+            return super().compose_node(parent, index)
+
+        def construct_mapping(self, node, deep=False):
+            seen = {}
+            for key_node, _ in node.value:
+                key = self.construct_object(key_node, deep=True)
+                try:
+                    if key in seen:
+                        raise _Refused(f"key {key!r} appears twice (first at line {seen[key]}); a sweep file gives "
+                                       "each key once", key_node.start_mark)
+                    seen[key] = key_node.start_mark.line + 1
+                except TypeError:  # an unhashable key: SafeLoader says so
+                    break
+            return super().construct_mapping(node, deep=deep)
+
+    return SweepLoader
 
 
 def _check_folder(value, key: str, source: str) -> None:
@@ -172,7 +229,7 @@ def make_spec(source: str = "sweep", **kw) -> SweepSpec:
     if kw.get("profile") is not None:
         check_name(kw["profile"], f"{source}: profile")
     if "seeds" in kw:
-        kw["seeds"] = _as_tuple(kw["seeds"], "seeds", source, int)
+        kw["seeds"] = _seeds(kw["seeds"], source)
     if "overrides" in kw:
         kw["overrides"] = tuple(kw["overrides"] or ())
     if "data" in kw:
