@@ -102,3 +102,20 @@ def test_a_knob_the_learner_lacks_is_refused_not_ignored():
         make_learner("bosa", jax.random.PRNGKey(0), 11, 3, knobs={"expectile": 0.8})
     with pytest.raises(DmcError, match="the iql learner .IQLConfig. has no field 'value_weight'"):
         make_learner("iql", jax.random.PRNGKey(0), 11, 3, knobs={"value_weight": 0.2})
+
+
+def test_set_reaches_srpos_discriminator_config(random_policy_files, tmp_path):
+    from dmc.agents.learners import learner_config
+    from dmc.experiments import run
+
+    o = parse_run_overrides(["learner.srpo_coef=0.3", "learner.srpo_ratio=0.25"])
+    assert o["learner_overrides"] == {"srpo_coef": 0.3, "srpo_ratio": 0.25}
+    with pytest.raises(DmcError, match="srpo_coef"):  # an IQL learner has no discriminator
+        learner_config("iql", knobs={"srpo_coef": 0.3})
+    with pytest.raises(DmcError, match="srpo_coeff"):
+        parse_run_overrides(["learner.srpo_coeff=0.3"])
+    p = get_run_profile("demo", **{**TINY, **o})
+    rec = run("hopper-gravity-m-m", "srpo", p, seed=0, source=random_policy_files / "source.hdf5",
+              target=random_policy_files / "target.hdf5", runs_dir=tmp_path, quiet=True)
+    assert rec["learner_config"]["srpo"]["coef"] == 0.3 and rec["learner_config"]["srpo"]["ratio"] == 0.25
+    assert rec["learner_config"]["class"] == "IQLConfig"

@@ -60,15 +60,28 @@ def _optional(annotation, default) -> bool:
     return annotation is not None and type(None) in typing.get_args(_resolve(annotation))
 
 
+_NAMES = {"int": int, "float": float, "str": str, "bool": bool, "dict": dict, "None": type(None)}
+
+
 def _resolve(annotation):
-    if isinstance(annotation, str):  # ``from __future__ import annotations`` leaves strings
-        namespace = {"tuple": tuple, "int": int, "float": float, "str": str, "bool": bool, "dict": dict,
-                     "None": None, "typing": typing}
-        try:
-            return eval(annotation, namespace)  # noqa: S307 - a dataclass field annotation of ours
-        except Exception:
+    """A field's type. Callers pass the resolved type (``field_types``); a string annotation (what
+    ``from __future__ import annotations`` leaves in ``dataclasses.fields``) is parsed, never
+    evaluated: builtin names, ``tuple[...]`` and unions of them with ``|``; anything else is None."""
+    if not isinstance(annotation, str):
+        return annotation
+    parts = []
+    for part in annotation.split("|"):
+        part = part.strip()
+        typ = tuple if part == "tuple" or part.startswith("tuple[") else _NAMES.get(part)
+        if typ is None:
             return None
-    return annotation
+        parts.append(typ)
+    return parts[0] if len(parts) == 1 else typing.Union[tuple(parts)]
+
+
+def field_types(cls) -> dict:
+    """The resolved annotations of dataclass ``cls``'s fields (``typing.get_type_hints``, no eval of ours)."""
+    return typing.get_type_hints(cls)
 
 
 def _base_type(annotation, default):

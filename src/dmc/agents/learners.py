@@ -24,6 +24,13 @@ from dmc.agents.state import LearnerState
 from dmc.errors import DmcError
 
 LEARNERS = ("iql", "srpo", "bosa")
+SRPO_PREFIX = "srpo_"  # ``learner.srpo_coef=0.3``: SRPOConfig's fields, beside the IQL fields SRPO also has
+
+
+def srpo_config(hidden: tuple[int, ...], knobs: dict | None = None) -> SRPOConfig:
+    """SRPO's discriminator config: the profile's widths, then the ``learner.srpo_*`` knobs."""
+    own = {k[len(SRPO_PREFIX):]: v for k, v in (knobs or {}).items() if k.startswith(SRPO_PREFIX)}
+    return SRPOConfig(**{"hidden": hidden, **own})
 
 
 def learner_config(name: str, hidden: tuple[int, ...] = (256, 256), steps: int = 1_000_000, cvae_lambda: float = 0.1,
@@ -34,6 +41,9 @@ def learner_config(name: str, hidden: tuple[int, ...] = (256, 256), steps: int =
     if name not in LEARNERS:
         raise ValueError(f"unknown learner {name!r}; expected one of {', '.join(LEARNERS)}")
     config = BOSAConfig if name == "bosa" else IQLConfig
+    if name == "srpo":  # its discriminator's knobs are srpo_-prefixed; the rest are IQL's
+        srpo_fields = {SRPO_PREFIX + f.name for f in dataclasses.fields(SRPOConfig)}
+        knobs = {k: v for k, v in knobs.items() if k not in srpo_fields}
     missing = sorted(set(knobs) - {f.name for f in dataclasses.fields(config)})
     if missing:
         raise DmcError(f"--set learner.{missing[0]}: the {name} learner ({config.__name__}) has no field "
@@ -61,7 +71,7 @@ def make_learner(name: str, key, obs_dim: int, action_dim: int, hidden: tuple[in
         state = init_iql(key if name == "iql" else k_iql, obs_dim, action_dim, cfg, prior=cvae_params)
         update = make_update(cfg, cvae_model)
         if name == "srpo":
-            scfg = SRPOConfig(hidden=hidden)
+            scfg = srpo_config(hidden, knobs)
             state, update = init_srpo(k_disc, obs_dim, state, scfg), make_srpo_update(update, scfg)
         return state, update
     if name == "bosa":

@@ -105,7 +105,7 @@ def get_profile(profile: "str | Profile" = "demo", **overrides) -> Profile:
 def parse_overrides(items: list[str] | None, prefix: str = "") -> dict:
     """``["width=64", "matmul_dtype=bfloat16"]`` -> typed keyword overrides (for ``--set``); ``prefix``
     (``diffusion.`` under a run profile) is stripped from each key."""
-    from dmc.overrides import parse_value, split_item, unknown_key
+    from dmc.overrides import field_types, parse_value, split_item, unknown_key
 
     fields = {f.name: f for f in dataclasses.fields(Profile) if f.name != "name"}
     out = {}
@@ -114,5 +114,5 @@ def parse_overrides(items: list[str] | None, prefix: str = "") -> dict:
         key = key[len(prefix):] if prefix and key.startswith(prefix) else key
         if not has_value or key not in fields:
             raise unknown_key(item, key, fields, f"{prefix}FIELD")
-        out[key] = parse_value(item, key, val, getattr(PROFILES["demo"], key), fields[key].type)
+        out[key] = parse_value(item, key, val, getattr(PROFILES["demo"], key), field_types(Profile)[key])
     return out

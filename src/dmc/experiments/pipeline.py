@@ -370,8 +370,13 @@ def _prepare(t: Task, a: Algo, p: RunProfile, seed: int, data: dict, quiet: bool
                                  steps=p.iql_steps, cvae_lambda=lam, cvae_model=cvae_model, cvae_params=cvae_params,
                                  iql=p.iql_fields(), knobs=knobs)
     config = learner_config(a.learner, p.hidden, p.iql_steps, lam, p.iql_fields(), knobs)
+    resolved = {"class": type(config).__name__, **asdict(config)}
+    if a.learner == "srpo":  # its discriminator's config beside the IQL one
+        from dmc.agents.learners import srpo_config
+
+        resolved["srpo"] = asdict(srpo_config(p.hidden, knobs))
     return {"seed": seed, "scores": scores, "synth_scores": synth_scores, "train_src": train_src,
-            "learner_config": {"class": type(config).__name__, **asdict(config)},
+            "learner_config": resolved,
             "train_scores": train_scores, "train_tar": train_tar, "reward_scale": reward_scale, "lam": lam,
             "hashes": hashes, "seconds": seconds, "state": state, "update": update, "n_real": n_real,
             "obs_norm": obs_norm}

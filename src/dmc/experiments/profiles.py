@@ -197,20 +197,28 @@ SET_BY_PROFILE = {"hidden": "hidden", "steps": "iql_steps", "cvae_lambda": "prio
 
 def learner_knobs() -> dict[str, tuple]:
     """``learner.`` keys -> (default, annotation, configs that have it): the fields of IQLConfig
-    (IQL, DmC, DARA, IGDF, OTDF, SRPO's critic and actor) and BOSAConfig, and the batch sizes."""
+    (IQL, DmC, DARA, IGDF, OTDF, SRPO's critic and actor), BOSAConfig, SRPOConfig (SRPO's
+    discriminator, as ``srpo_<field>``), and the batch sizes."""
     from dmc.agents.bosa import BOSAConfig
     from dmc.agents.iql import IQLConfig
+    from dmc.agents.learners import SRPO_PREFIX
+    from dmc.agents.srpo import SRPOConfig
     from dmc.train import TrainConfig
+
+    from dmc.overrides import field_types
 
     out: dict[str, tuple] = {}
     for cls in (IQLConfig, BOSAConfig):
+        types = field_types(cls)
         for f in dataclasses.fields(cls):
             if f.name not in SET_BY_PROFILE:
-                d, a, have = out.get(f.name, (getattr(cls, f.name), f.type, ()))
+                d, a, have = out.get(f.name, (getattr(cls, f.name), types[f.name], ()))
                 out[f.name] = (d, a, have + (cls.__name__,))
+    for f in dataclasses.fields(SRPOConfig):
+        out[SRPO_PREFIX + f.name] = (getattr(SRPOConfig, f.name), field_types(SRPOConfig)[f.name], ("SRPOConfig",))
     for name in BATCH_KNOBS:
         f = next(f for f in dataclasses.fields(TrainConfig) if f.name == name)
-        out[name] = (getattr(TrainConfig, name), f.type, ("TrainConfig",))
+        out[name] = (getattr(TrainConfig, name), field_types(TrainConfig)[name], ("TrainConfig",))
     return out
 
 
@@ -296,9 +304,9 @@ def parse_run_overrides(items: list[str] | None, base: str = "demo") -> dict:
     their field's type (``dmc.overrides.parse_value``); an unknown key is one error naming its
     nearest neighbours."""
     from dmc.diffusion.profiles import parse_overrides
-    from dmc.overrides import parse_value, split_item, unknown_key
+    from dmc.overrides import field_types, parse_value, split_item, unknown_key
 
-    types = {f.name: f.type for f in dataclasses.fields(RunProfile)}
+    types = field_types(RunProfile)
     fields = set(types) - {"name", "diffusion_overrides", "learner_overrides"}
     out: dict = {}
     diffusion, learner = [], {}
