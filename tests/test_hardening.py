@@ -384,3 +384,15 @@ def test_report_intro_that_is_a_fifo_is_refused(tmp_path, capsys):
     rc, err = _within(60, _cli, capsys, "report", tmp_path / "r.json", "--out", tmp_path / "rep", "--intro",
                       tmp_path / "intro.md", "--quiet")
     _refused(rc, err, "report", f"--intro {tmp_path / 'intro.md'}", "a named pipe")
+
+
+def test_a_diverged_run_stops_with_the_loss_and_step_and_exports_nothing(random_policy_files, tmp_path):
+    from dmc.experiments import get_run_profile, run
+
+    p = get_run_profile("demo", iql_steps=200, eval_every=100, eval_episodes=1, hidden=(16, 16),
+                        learner_overrides={"lr": 1e30})
+    with pytest.raises(DmcError, match=r"training diverged: \w+_loss is (nan|inf|-inf) in the chunk ending at step 100"):
+        run("hopper-gravity-m-m", "iql", p, seed=0, source=random_policy_files / "source.hdf5",
+            target=random_policy_files / "target.hdf5", runs_dir=tmp_path, quiet=True)
+    # nothing exported, no record: a failed first run leaves no folder behind (dmc.experiments.runfolder)
+    assert not list(tmp_path.rglob("policy*.safetensors")) and not list(tmp_path.rglob("result.json"))

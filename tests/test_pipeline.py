@@ -112,8 +112,10 @@ def test_stages_per_task_shares_the_stages_and_changes_no_number_of_seed_0(files
     for seed, per in ((0, "task"), (1, "task"), (0, "run")):
         assert main(_tiny_dmc_args(src, tar, tmp_path, "--seed", str(seed), "--set", f"stages_per={per}",
                                    eval_every=150)) == 0
-        profile = json.loads(capsys.readouterr().out)["profile"]
-        recs[seed, per] = json.loads((tmp_path / f"hopper-gravity-m-m-dmc-{profile}-s{seed}" / "result.json").read_text())
+        summary = json.loads(capsys.readouterr().out)
+        folder = tmp_path / f"hopper-gravity-m-m-dmc-{summary['profile']}-s{seed}"
+        assert summary["run_dir"] == str(folder)  # the --json summary says where the run's files are
+        recs[seed, per] = json.loads((folder / "result.json").read_text())
     a, b, fresh = recs[0, "task"], recs[1, "task"], recs[0, "run"]
     assert a["inputs"] == b["inputs"] and a["score_histograms"] == b["score_histograms"]  # one stage set per task
     assert a["curve"] != b["curve"]  # the learner's own seed still differs

@@ -72,7 +72,7 @@ def run_cmd(args) -> int:
         recs = [run(task, args.algo, profile, args.seed, source=args.source, target=args.target,
                     runs_dir=args.runs, name=args.name, quiet=quiet, wandb=args.wandb, publish=args.publish,
                     target_dir=args.target_dir)]
-    keys = ("task", "algo", "seed", "profile", "normalized_score", "stage_seconds")
+    keys = ("task", "algo", "seed", "profile", "run_dir", "normalized_score", "stage_seconds")
     if args.json:
         summaries = [{k: rec[k] for k in (*keys, "final_evaluation") if k in rec} for rec in recs]
         print_json(summaries if args.seeds else summaries[0])
@@ -93,4 +93,5 @@ def run_cmd(args) -> int:
                     f"{w} (step {fe[w]['step']}) {fe[w]['normalized']:.1f} ± {fe[w]['se']:.1f}, "
                     f"{fe[w]['falls']} fell" for w in ("final", "best") if w in fe))
         print("stage seconds: " + ", ".join(f"{k} {v:.1f}" for k, v in rec["stage_seconds"].items()))
+        print(f"run folder: {rec['run_dir']} (checkpoint, metrics.jsonl, tb/, result.json, policy.safetensors)")
     return 0

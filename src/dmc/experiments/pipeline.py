@@ -412,6 +412,7 @@ def _record(t: Task, a: Algo, p: RunProfile, data: dict, prep: dict, res: dict, 
         "score_histograms": score_histograms(prep["scores"], prep["synth_scores"], a.estimator),
         "stage_seconds": seconds, "inputs": prep["hashes"], "source_file": None if data["src_path"] is None else str(data["src_path"]),
         "target_file": str(data["tar_path"]), "physics": _physics(t), "dmc_version": __version__, "stamp": stamp(),
+        "run_dir": str(out),  # where the checkpoint, metrics, TensorBoard logs and exported policy are
         **(extra or {}),
     }
     if res.get("resumed_at"):  # stage_seconds["train"] is this process's share; the curve's clock spans all

@@ -231,6 +231,19 @@ def probe_mse(probe: tuple[np.ndarray, np.ndarray], act: Callable) -> float:
     return float(((np.asarray(act(obs)) - actions) ** 2).sum(-1).mean())
 
 
+def check_finite(metrics: dict, actor_params, step: int, seed_index: int | None = None) -> None:
+    """Stop a diverged run at its evaluation, before its checkpoint is saved or anything exported: a
+    non-finite loss (or actor parameter) would otherwise train on to a plausible-looking record."""
+    bad = [k for k in sorted(metrics, key=lambda k: (not k.endswith("_loss"), k)) if not np.isfinite(metrics[k])]
+    if not bad and all(bool(jnp.isfinite(x).all()) for x in jax.tree.leaves(actor_params)):
+        return
+    what = f"{bad[0]} is {metrics[bad[0]]}" if bad else "the actor's parameters are not finite"
+    where = "" if seed_index is None else f" (seed index {seed_index})"
+    raise DmcError(f"training diverged{where}: {what} in the chunk ending at step "
+                   f"{step}; nothing was exported and the last good checkpoint is kept. Check the data's rewards "
+                   f"and the learning rates (--set learner.lr=...)")
+
+
 def train_offline(
     state: LearnerState,
     update: Callable,
@@ -345,6 +358,7 @@ def train_offline_seeds(
         for i in range(n):
             s_i = jax.tree.map(lambda x: x[i], state.actor) if vmapped else state.actor  # seed i's actor
             m_i = {k: float(v[i] if vmapped else v) for k, v in metrics.items()}
+            check_finite(m_i, s_i.params, done, None if n == 1 else i)
             norm = (obs_norms[i] if obs_norms else None) or (lambda o: o)  # env observations -> the data's scale
             ev = {} if eval_domain is None else evaluate_policy(eval_domain, lambda o: act(s_i, norm(o)),
                                                                cfg.eval_episodes)
