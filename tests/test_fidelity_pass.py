@@ -142,3 +142,14 @@ def test_records_made_under_the_earlier_defaults_are_their_own_profile(tmp_path)
     record("archived", "cpu-v1", {"iql_steps": 60000})
     runs = load_records([tmp_path])[0]
     assert sorted(r["profile"] for r in runs) == ["cpu", "cpu-v1", "cpu-v2", "cpu-v2+f6522e"]
+
+
+def test_print_config_shows_what_a_run_is_configured_with(capsys):
+    from dmc.cli import main
+
+    assert main(["run", "--task", "hopper-gravity-m-m", "--algo", "dmc-robust", "--profile", "cpu",
+                 "--set", "iql_steps=30000", "--print-config"]) == 0
+    cfg = json.loads(capsys.readouterr().out)
+    assert cfg["budgets"]["actor_loss"] == "mse" and cfg["budgets"]["iql_steps"] == 30000  # fixed and --set
+    assert cfg["algo"]["treatment"]["drop_filtered"] and cfg["diffusion"]["width"] == 512
+    assert cfg["profile"].startswith("cpu+")

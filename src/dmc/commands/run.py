@@ -13,7 +13,9 @@ def register(sub) -> None:
     p.add_argument("--obs-dim", type=int, metavar="N", help="without --task: the observation width the files must have")
     p.add_argument("--act-dim", type=int, metavar="N", help="without --task: the action width the files must have")
     p.add_argument("--algo", default="dmc", help="dmc, iql, dara, bosa, srpo, igdf, otdf, or an ablation "
-                   "(dmc-k, dmc-upsample-target, dmc-no-guidance, dmc-classifier, dmc-no-q-weight), or the target-only references iql-target (IQL on the target data) and bc-target (behaviour cloning of it)")
+                   "(dmc-k alias dmc-no-diffusion, dmc-upsample-target, dmc-no-guidance, dmc-classifier, "
+                   "dmc-no-q-weight), dmc-official, dmc-robust (docs/protocol.md), or the target-only references "
+                   "iql-target (IQL on the target data) and bc-target (behaviour cloning of it)")
     p.add_argument("--profile", default="cpu", help="demo | cpu | long | paper")
     p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--seeds", metavar="S,S,...", help="several seeds in one process, training vmapped "
@@ -31,9 +33,28 @@ def register(sub) -> None:
     p.add_argument("--publish", metavar="DIR", help="also write the result record to DIR/<profile>/<name>.json "
                    "(e.g. results/, which dmc report reads)")
     p.add_argument("--wandb", action="store_true", help="also log to W&B (offline unless WANDB_MODE/WANDB_API_KEY)")
+    p.add_argument("--print-config", action="store_true",
+                   help="print the run's whole configuration (the profile with --set and the algorithm's fixed "
+                        "fields, its diffusion profile, the algorithm) as JSON and exit without running")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run_cmd)
+
+
+def resolved_config(algo: str, profile) -> dict:
+    """What a run of ``algo`` under ``profile`` is configured with, every value (``--print-config``)."""
+    import dataclasses
+
+    from dmc.diffusion.profiles import get_profile
+    from dmc.experiments.algos import get_algo
+
+    from dmc.experiments.pipeline import treatment_for
+
+    a = get_algo(algo)
+    p = a.profile(profile)
+    algo_fields = {**dataclasses.asdict(a), "treatment": dataclasses.asdict(treatment_for(a, p))}  # as it runs
+    return {"algo": algo_fields, "profile": p.name, "budgets": p.budgets(),
+            "diffusion": dataclasses.asdict(get_profile(p.diffusion, **p.diffusion_overrides))}
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -51,6 +72,9 @@ def run_cmd(args) -> int:
     from dmc.experiments.profiles import parse_run_overrides
 
     profile = get_run_profile(args.profile, **parse_run_overrides(args.set, args.profile))
+    if args.print_config:
+        print_json(resolved_config(args.algo, profile))
+        return 0
     quiet = args.quiet or args.json
     task = args.task
     if task is None:  # data with no simulator
