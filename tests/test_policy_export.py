@@ -440,3 +440,16 @@ def test_a_final_evaluation_scores_the_final_and_best_policy_with_more_episodes(
                  "--runs", str(tmp_path), "--quiet", *[x for kv in sets for x in ("--set", kv)]]) == 0
     assert f"over 4 episodes: final (step 200) {fe['final']['normalized']:.1f} ± {fe['final']['se']:.1f}" \
         in capsys.readouterr().out
+
+
+def test_best_of_a_run_without_a_simulator_says_why_there_is_none(random_policy_files, tmp_path):
+    from dmc.errors import DmcError
+    from dmc.experiments import get_run_profile, run
+
+    p = get_run_profile("demo", **TINY)
+    run(None, "iql", p, seed=0, source=random_policy_files / "source.hdf5", target=random_policy_files / "target.hdf5",
+        runs_dir=tmp_path, name="offline", quiet=True)
+    with pytest.raises(DmcError, match="no simulator") as e:
+        dmc.load_policy(tmp_path / "offline", best=True)
+    assert "older dmc" not in str(e.value)
+    assert dmc.load_policy(tmp_path / "offline").act_dim == 3

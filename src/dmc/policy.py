@@ -210,8 +210,15 @@ def _policy_file(path: Path, best: bool) -> Path:
         if file.exists():
             return file
         if best and (path / POLICY_FILE).exists():
-            raise DmcError(f"{path}: no {BEST_FILE} (the run resumed from a checkpoint of an older dmc, which kept no "
-                           f"best actor); its final actor is {POLICY_FILE}")
+            card = {}
+            try:
+                card = json.loads(read_bounded(path / CARD_FILE, 1 << 20)) if (path / CARD_FILE).exists() else {}
+            except (NotReadable, ValueError):
+                pass
+            why = ((card.get("best") or {}).get("note") if isinstance(card, dict) else None) or \
+                "the run kept no best actor (it was never evaluated in a simulator, or it resumed from a " \
+                "checkpoint of an older dmc)"
+            raise DmcError(f"{path}: no {BEST_FILE}: {why}; its final actor is {POLICY_FILE}")
         raise DmcError(f"{path}: no {file.name}; a run folder gets it when its `dmc run` finishes (rerun that "
                        "`dmc run`: it resumes from its checkpoint and exports the policy)")
     if not path.exists():
