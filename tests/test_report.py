@@ -326,3 +326,20 @@ def test_final_evaluations_over_many_episodes_get_their_own_table(tmp_path):
                        "34.0 ± 14.0 [se 4.0, 300 steps]"]
     plain = write_report([jsonl(tmp_path / "p.jsonl", records[2:])], tmp_path / "plain")
     assert "evaluated again over many episodes" not in Path(plain["md"]).read_text()
+
+
+def test_two_records_of_one_name_made_from_other_data_are_said_not_merged(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir(), b.mkdir()
+    (a / "r.json").write_text(json.dumps(rec("hopper-gravity-m-m", "dmc", 0, 10.0, inputs={"source": "aa" * 32,
+                                                                                         "target": "cc" * 32})))
+    (b / "r.json").write_text(json.dumps(rec("hopper-gravity-m-m", "dmc", 0, 30.0, inputs={"source": "bb" * 32,
+                                                                                         "target": "cc" * 32})))
+    runs, _, _, skipped = load_records([a, b])
+    assert [r["normalized_score"]["last"] for r in runs] == [30.0]  # the later argument's
+    assert len(skipped) == 1 and "other inputs" in skipped[0]["reason"] and "aaaaaaaa" in skipped[0]["reason"]
+    assert skipped[0]["from"].endswith("a/r.json")
+    # the same data read twice (a sweep and its published copy) is one run, said nowhere
+    (b / "r.json").write_text(json.dumps(rec("hopper-gravity-m-m", "dmc", 0, 30.0, inputs={"source": "aa" * 32,
+                                                                                         "target": "cc" * 32})))
+    assert load_records([a, b])[3] == []

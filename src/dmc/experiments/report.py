@@ -145,6 +145,12 @@ def _physics_label(rec: dict) -> dict:
     return {**rec, "profile": f"{rec.get('profile', 'unknown')}@{physics}"}
 
 
+def _inputs(rec: dict) -> str:
+    """A record's data, short: the first 8 hex digits of its source and target sha256 ("?" where unknown)."""
+    inputs = rec.get("inputs") if isinstance(rec.get("inputs"), dict) else {}
+    return "source {}, target {}".format(*(str(inputs.get(k) or "?")[:8] for k in ("source", "target")))
+
+
 def _defaults_label(rec: dict) -> dict:
     """A record of a named profile made before the profiles' current defaults (its budgets have no
     ``defaults``, ``dmc.experiments.profiles.DEFAULTS``) gets ``<name>-v2`` for the name's base, so the
@@ -285,6 +291,12 @@ def load_records(paths) -> tuple[list[dict], list[dict], list[dict], list[dict]]
                     skip(where, f"{problem}: left out of the learning curves (its scores are counted)")
                     obj = {k: v for k, v in obj.items() if k != "curve"}
                 obj = _defaults_label(_physics_label(obj))
+                earlier = runs.get(_key(obj))
+                if earlier is not None and _inputs(earlier) != _inputs(obj):
+                    # the same run's name, made from other data: not the same run, so never silently one row
+                    skip(earlier["_from"], f"same task, algorithm, profile and seed as {where} but made from other "
+                                           f"inputs ({_inputs(earlier)} against {_inputs(obj)}): {where}, the later "
+                                           f"argument, is the one reported")
                 runs[_key(obj)] = {**obj, "_from": where}
     if not (runs or failed or estimators):
         why = "".join(f"\n  {s['from']}: {s['reason']}" for s in skipped)
