@@ -194,3 +194,21 @@ def test_minari_id_loads_through_minaris_api_and_is_pinned_by_hash(tmp_path, mon
         load("minari:")
     with pytest.raises(DmcError, match="observation width 11, expected 17"):
         load("minari:mujoco/hopper/tiny-v0", domain="walker2d-source")
+
+
+def test_data_check_on_a_source_domain_gives_an_absolute_verdict(tmp_path, capsys):
+    import json
+
+    from dmc.benchmark.make import make_dataset
+    from dmc.cli import main
+
+    path, _ = make_dataset("hopper-source", "medium", size=300, seed=0, out=tmp_path / "src.hdf5")
+    assert main(["data", "check", str(path), "--domain", "hopper-source"]) == 0
+    out = capsys.readouterr().out
+    assert "matches hopper-source" in out and "NOT" not in out
+    assert main(["data", "check", str(path), "--domain", "hopper-source", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["ok"] and res["target_error"] < 1e-5
+    other, _ = make_dataset("hopper-gravity", "medium", size=300, seed=0, out=tmp_path / "grav.hdf5")
+    assert main(["data", "check", str(other), "--domain", "hopper-source", "--json"]) == 0
+    assert not json.loads(capsys.readouterr().out)["ok"]  # half-gravity rows do not replay in the source

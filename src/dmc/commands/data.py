@@ -69,16 +69,25 @@ def run_check(args) -> int:
     get_domain(args.domain)  # an unknown name fails before the file is read
     data = load(args.file, domain=args.domain)
     res = fidelity(data, args.domain, sample=args.sample, seed=args.seed)
-    res["ok"] = res["target_error"] < 0.5 * res["source_error"]
+    # a source domain has no other domain to compare with: the verdict is absolute (float32 rounding)
+    own = res["domain"] == res["source_domain"]
+    res["ok"] = res["target_error"] < ABSOLUTE_MATCH if own else res["target_error"] < 0.5 * res["source_error"]
     if args.json:
         print_json(res)
         return 0
     print(f"{res['file']}: {res['n']} transitions, median one-step MAE")
     print(f"  under {res['domain']:<22} {res['target_error']:.3e}")
-    print(f"  under {res['source_domain']:<22} {res['source_error']:.3e}")
     verdict = "matches" if res["ok"] else "does NOT clearly match"
+    if own:
+        print(f"  the data {verdict} {res['domain']} (a source domain: its one-step error against "
+              f"{ABSOLUTE_MATCH:.0e}, float32 rounding)")
+        return 0
+    print(f"  under {res['source_domain']:<22} {res['source_error']:.3e}")
     print(f"  ratio {res['ratio']:.3f}: the data {verdict} {res['domain']}")
     return 0
+
+
+ABSOLUTE_MATCH = 1e-5  # a made or published file replays at ~1e-7 in its own domain (docs/domains-and-data.md)
 
 
 def run_make(args) -> int:
