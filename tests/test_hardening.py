@@ -396,3 +396,13 @@ def test_a_diverged_run_stops_with_the_loss_and_step_and_exports_nothing(random_
             target=random_policy_files / "target.hdf5", runs_dir=tmp_path, quiet=True)
     # nothing exported, no record: a failed first run leaves no folder behind (dmc.experiments.runfolder)
     assert not list(tmp_path.rglob("policy*.safetensors")) and not list(tmp_path.rglob("result.json"))
+
+
+@pytest.mark.parametrize("item, field", [("diffusion.guidance=nan", "guidance"), ("diffusion.adam_b2=2", "adam_b2"),
+                                         ("diffusion.weight_decay=-1", "weight_decay"),
+                                         ("diffusion.grad_clip=nan", "grad_clip")])
+def test_a_bad_diffusion_float_is_refused_before_any_work(item, field):
+    from dmc.experiments.profiles import get_run_profile, parse_run_overrides
+
+    with pytest.raises(DmcError, match=f"diffusion profile field {field}"):
+        get_run_profile("cpu", **parse_run_overrides([item], "cpu"))

@@ -6,6 +6,7 @@ A profile is a frozen dataclass; ``get_profile(name, **overrides)`` returns a co
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 from dmc.errors import DmcError
@@ -56,6 +57,17 @@ class Profile:
                                f"[{lo:g}, {hi:g}], got {v!r}")
         if not self.lr > 0:
             raise DmcError(f"diffusion profile field lr (--set diffusion.lr=X): expected a value > 0, got {self.lr!r}")
+        # finite floats, checked before any training (a nan guidance used to fail only after it)
+        for name in ("guidance", "weight_decay", "adam_b2", "grad_clip", "S_churn", "S_min", "S_noise", "lr"):
+            v = getattr(self, name)
+            if not math.isfinite(v):
+                raise DmcError(f"diffusion profile field {name} (--set diffusion.{name}=X): expected a finite "
+                               f"number, got {v!r}")
+        for name, ok, want in (("weight_decay", self.weight_decay >= 0, ">= 0"), ("adam_b2", 0 <= self.adam_b2 < 1,
+                               "in [0, 1)"), ("grad_clip", self.grad_clip > 0, "> 0")):
+            if not ok:
+                raise DmcError(f"diffusion profile field {name} (--set diffusion.{name}=X): expected a value "
+                               f"{want}, got {getattr(self, name)!r}")
 
     def train_key(self) -> dict:
         """The fields a trained model depends on (a checkpoint is reused only if these match)."""
