@@ -406,3 +406,14 @@ def test_a_bad_diffusion_float_is_refused_before_any_work(item, field):
 
     with pytest.raises(DmcError, match=f"diffusion profile field {field}"):
         get_run_profile("cpu", **parse_run_overrides([item], "cpu"))
+
+
+@pytest.mark.parametrize("item, what", [("learner.lr=inf", "learner.lr"), ("learner.polyak=2", "learner.polyak"),
+                                        ("learner.adv_clip=-1", "learner.adv_clip"), ("prior_lambda=inf", "prior_lambda"),
+                                        ("hidden=256.9", "hidden"), ("source_size=1e30", "source_size"),
+                                        ("iql_steps=1e30", "iql_steps")])
+def test_doubtful_learner_and_profile_values_are_refused_naming_the_field(item, what):
+    from dmc.experiments.profiles import get_run_profile, parse_run_overrides
+
+    with pytest.raises(DmcError, match=what):
+        get_run_profile("cpu", **parse_run_overrides([item], "cpu"))

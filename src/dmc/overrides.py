@@ -41,8 +41,11 @@ def parse_value(item: str, key: str, val: str, default, annotation=None):
             return int(f)
         if typ is float:
             return float(text)
-        if typ is tuple:
-            return tuple(int(float(v)) for v in text.split(","))
+        if typ is tuple:  # layer widths: whole numbers only (256.9 is a typo, not 256)
+            parts = [float(v) for v in text.split(",")]
+            if any(p != int(p) for p in parts):
+                raise ValueError(text)
+            return tuple(int(p) for p in parts)
         return typ(text)
     except ValueError:
         name = "comma-separated ints" if typ is tuple else typ.__name__

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import math
 import json
 from dataclasses import dataclass, field
 
@@ -17,6 +18,8 @@ from dmc.errors import DmcError
 
 REWARD_SCALES = ("none", "iql")
 SYNTHETIC_RULES = ("official", "fixed", "uniform")
+MAX_SOURCE_SIZE = 100_000_000  # 1e8 rows of a robot's transitions are ~50 GB: beyond any machine's memory
+MAX_STEPS = 100_000_000  # 1e8 learner steps are weeks of a GPU: a typo, not a budget
 STAGES_PER = ("task", "run")
 # the date of the profiles' current defaults (the second fidelity pass, docs/fidelity.md): a record
 # made before it has no ``defaults`` in its budgets, and the report names its profile <name>-v2
@@ -108,7 +111,7 @@ class RunProfile:
             if getattr(self, name) not in allowed:
                 raise DmcError(f"profile field {name}: expected one of {', '.join(allowed)}, "
                                f"got {getattr(self, name)!r}")
-        if not (self.prior_lambda == -1 or self.prior_lambda >= 0):
+        if not (self.prior_lambda == -1 or 0 <= self.prior_lambda < math.inf):
             raise DmcError(f"profile field prior_lambda: expected a value >= 0, or -1 for each algorithm's own, "
                            f"got {self.prior_lambda}")
         for name in POSITIVE_INTS:
@@ -119,9 +122,14 @@ class RunProfile:
         if isinstance(v, bool) or not isinstance(v, int) or v < 0 or v == 1:
             raise DmcError(f"profile field final_eval_episodes (--set final_eval_episodes=N): expected 0 (none) or "
                            f"an integer >= 2 (a standard error needs two episodes), got {v!r}")
-        if self.source_size is not None and (not isinstance(self.source_size, int) or self.source_size < 1):
-            raise DmcError(f"profile field source_size (--set source_size=N): expected an integer >= 1, "
-                           f"got {self.source_size!r}")
+        if self.source_size is not None and (not isinstance(self.source_size, int) or not 1 <= self.source_size
+                                             <= MAX_SOURCE_SIZE):
+            raise DmcError(f"profile field source_size (--set source_size=N): expected an integer in 1..{MAX_SOURCE_SIZE:,}"
+                           f", got {self.source_size!r}")
+        for name in ("iql_steps", "cvae_steps", "classifier_steps", "contrastive_steps", "dynamics_steps"):
+            if getattr(self, name) > MAX_STEPS:
+                raise DmcError(f"profile field {name} (--set {name}=N): expected at most {MAX_STEPS:,} steps, "
+                               f"got {getattr(self, name)!r}")
         for name in ("hidden", "estimator_hidden"):
             v = getattr(self, name)
             if not v or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in v):
@@ -234,12 +242,14 @@ def check_learner_knob(key: str, value, item: str | None = None) -> None:
         raise unknown_key(item or f"learner.{key}", key, knobs, "learner.FIELD")
     default = knobs[key][0]
     if isinstance(default, (int, float)) and not isinstance(default, bool):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not value == value:
-            raise DmcError(f"learner.{key}: expected a number, got {value!r}")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise DmcError(f"learner.{key}: expected a finite number, got {value!r}")
         if key in BATCH_KNOBS and (not isinstance(value, int) or value < 1):
             raise DmcError(f"learner.{key}: expected an integer >= 1, got {value!r}")
-        if key in ("lr", "polyak") and not value > 0:
+        if key in ("lr", "srpo_lr", "adv_clip", "srpo_max_ratio") and not value > 0:
             raise DmcError(f"learner.{key}: expected a value > 0, got {value!r}")
+        if key == "polyak" and not 0 < value <= 1:
+            raise DmcError(f"learner.{key}: expected a value in (0, 1], got {value!r}")
         # beta = 0 makes every AWR weight exp(0 A) = 1: behaviour cloning of the batch, a reference users ask for
         if key == "beta" and not value >= 0:
             raise DmcError(f"learner.{key}: expected a value >= 0 (0 = behaviour cloning), got {value!r}")
