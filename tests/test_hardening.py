@@ -417,3 +417,24 @@ def test_doubtful_learner_and_profile_values_are_refused_naming_the_field(item, 
 
     with pytest.raises(DmcError, match=what):
         get_run_profile("cpu", **parse_run_overrides([item], "cpu"))
+
+
+def test_report_validates_seeds_scores_and_their_order(tmp_path):
+    from dmc.experiments.report import load_records
+
+    def rec(name, seed, last, best):
+        r = {"task": "hopper-gravity-m-m", "algo": "dmc", "seed": seed, "profile": "cpu", "physics": "mujoco210",
+             "normalized_score": {"last": last, "best": best},
+             "curve": [{"step": 100, "normalized": last, "return_mean": 0.0}]}
+        (tmp_path / f"{name}.json").write_text(json.dumps(r))
+
+    rec("a", 0, 1.0, 2.0)
+    rec("b", "0", 1.0, 2.0)  # the same seed as a string: one run, not two
+    rec("c", "abc", 1.0, 2.0)
+    rec("d", 1, 1e308, 1e308)
+    rec("e", 2, 5.0, 3.0)
+    runs, _, _, skipped = load_records([tmp_path])
+    assert len(runs) == 1
+    reasons = " | ".join(s["reason"] for s in skipped)
+    assert "seed is not a whole number" in reasons and "beyond any normalised return" in reasons
+    assert "is below .last" in reasons and len(skipped) == 3

@@ -55,7 +55,9 @@ LINES_LIMIT = 10 * RECORD_LIMIT  # a .jsonl holds many records (a sweep's result
 
 
 def _key(rec: dict) -> tuple:
-    return (rec.get("task"), rec.get("algo"), rec.get("profile", "unknown"), rec.get("seed"))
+    seed = rec.get("seed")
+    seed = int(seed) if isinstance(seed, str) and seed.isdigit() else seed  # "0" and 0 are one seed
+    return (rec.get("task"), rec.get("algo"), rec.get("profile", "unknown"), seed)
 
 
 def _is_failed(obj) -> bool:
@@ -86,6 +88,8 @@ def _run_problem(obj: dict) -> str | None:
         return f"profile is not a name ({obj['profile']!r:.40})"
     if (problem := _names_problem(obj)) is not None:
         return problem
+    if isinstance(obj["seed"], str) and not obj["seed"].isdigit():
+        return "seed is not a whole number >= 0"  # the value is not repeated: the report renders reasons
     ns = obj.get("normalized_score")
     if ns is None and isinstance(obj.get("evaluation"), str) and obj["evaluation"].startswith("none"):
         return "a run on data with no simulator: nothing was evaluated, so it has no normalized score"
@@ -98,7 +102,14 @@ def _run_problem(obj: dict) -> str | None:
             return f"normalized_score.{v} missing"
         if (p := _number_problem(ns[v], f"normalized_score.{v}")) is not None:
             return p
+        if abs(ns[v]) > MAX_SCORE:
+            return f"normalized_score.{v} is {ns[v]:.3g}, beyond any normalised return (|x| <= {MAX_SCORE:g})"
+    if ns["best"] < ns["last"]:
+        return f"normalized_score.best ({ns['best']:.4g}) is below .last ({ns['last']:.4g}): not a record dmc writes"
     return None
+
+
+MAX_SCORE = 1e4  # a normalised score is 100 x a return over the expert's; 1e4 would be 100 experts
 
 
 def _names_problem(obj: dict) -> str | None:
