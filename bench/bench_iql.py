@@ -48,9 +48,11 @@ def bench_jax(steps: int, prior: bool, obs_dim=11, act_dim=3, n=100_000, seeds: 
     from dmc.agents import CVAE, IQLConfig, Treatment, init_iql, make_update
     from dmc.train.loop import TrainConfig, make_chunk, stack_states
 
-    # the PyTorch reference's readings, so both do the same work: a Gaussian AWR actor, a one-sample ELBO
+    # the PyTorch reference's readings, so both do the same work: a Gaussian AWR actor (state-independent
+    # log-std), a one-sample ELBO
     # prior at tanh(mu), all 128 source rows kept with omega (not the learner's official defaults)
-    cfg = IQLConfig(steps=steps, cvae_lambda=0.1 if prior else 0.0, actor_loss="gaussian", prior="elbo")
+    cfg = IQLConfig(steps=steps, cvae_lambda=0.1 if prior else 0.0, actor_loss="gaussian", actor_log_std="param",
+                    prior="elbo")
     treatment = Treatment("dmc", drop_filtered=False)
     model = CVAE(act_dim, 750) if prior else None
     params = model.init(jax.random.PRNGKey(0), np.zeros((1, obs_dim), np.float32), np.zeros((1, act_dim), np.float32),
