@@ -40,6 +40,19 @@ def random_batches(n: int, obs_dim: int, act_dim: int, n_target: int = 5000) -> 
     return arrays(n, True), arrays(n_target, False)
 
 
+def steps_per_second(run, state, src, tar, steps: int, chunk: int) -> float:
+    """Update steps per second of a jitted chunk ``run`` (compiled first, then timed over ``steps``)."""
+    import jax
+
+    state, _ = run(state, src, tar)  # compile
+    jax.block_until_ready(state)
+    t0 = time.perf_counter()
+    for _ in range(steps // chunk):
+        state, _ = run(state, src, tar)
+    jax.block_until_ready(state)
+    return steps / (time.perf_counter() - t0)
+
+
 def bench_jax(steps: int, prior: bool, obs_dim=11, act_dim=3, n=100_000, seeds: int = 1) -> float:
     """Update steps per second; with ``seeds`` > 1, seed-steps per second of ``seeds`` vmapped runs
     (each seed its own state and scores, the data shared, as ``dmc run --seeds`` trains them)."""
@@ -49,8 +62,8 @@ def bench_jax(steps: int, prior: bool, obs_dim=11, act_dim=3, n=100_000, seeds: 
     from dmc.train.loop import TrainConfig, make_chunk, stack_states
 
     # the PyTorch reference's readings, so both do the same work: a Gaussian AWR actor (state-independent
-    # log-std), a one-sample ELBO
-    # prior at tanh(mu), all 128 source rows kept with omega (not the learner's official defaults)
+    # log-std), a one-sample ELBO prior at tanh(mu), all 128 source rows kept with omega (not the
+    # learner's defaults)
     cfg = IQLConfig(steps=steps, cvae_lambda=0.1 if prior else 0.0, actor_loss="gaussian", actor_log_std="param",
                     prior="elbo")
     treatment = Treatment("dmc", drop_filtered=False)
@@ -68,13 +81,7 @@ def bench_jax(steps: int, prior: bool, obs_dim=11, act_dim=3, n=100_000, seeds: 
         src["w"] = jax.numpy.stack([jax.numpy.roll(src["w"], i) for i in range(seeds)])  # per-seed scores
         axes = ({k: 0 if k == "w" else None for k in src}, {k: None for k in tar})
         run = make_chunk(make_update(cfg, model), treatment, TrainConfig(), chunk, seed_axes=axes)
-    state, _ = run(state, src, tar)  # compile
-    jax.block_until_ready(state)
-    t0 = time.perf_counter()
-    for _ in range(steps // chunk):
-        state, m = run(state, src, tar)
-    jax.block_until_ready(state)
-    return seeds * (steps // chunk) * chunk / (time.perf_counter() - t0)
+    return seeds * steps_per_second(run, state, src, tar, (steps // chunk) * chunk, chunk)
 
 
 def bench_torch(steps: int, prior: bool, obs_dim=11, act_dim=3, n=100_000) -> float:

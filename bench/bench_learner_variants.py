@@ -12,11 +12,10 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import time
 
 import numpy as np
 
-from bench_iql import random_batches  # bench/ is on sys.path when a bench script runs
+from bench_iql import random_batches, steps_per_second  # bench/ is on sys.path when a bench script runs
 
 VARIANTS = {
     "landed (gaussian actor, 1-sample ELBO, filtered rows kept)":
@@ -43,13 +42,7 @@ def bench(variant: dict, steps: int, obs_dim=11, act_dim=3, n=100_000) -> float:
     chunk = 500
     run = make_chunk(make_update(cfg, model if lam > 0 else None), Treatment("dmc", drop_filtered=variant["drop"]),
                      TrainConfig(), chunk)
-    state, _ = run(state, src, tar)  # compile
-    jax.block_until_ready(state)
-    t0 = time.perf_counter()
-    for _ in range(steps // chunk):
-        state, _ = run(state, src, tar)
-    jax.block_until_ready(state)
-    return steps / (time.perf_counter() - t0)
+    return steps_per_second(run, state, src, tar, steps, chunk)
 
 
 def main() -> None:

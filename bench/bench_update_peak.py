@@ -66,7 +66,7 @@ def matmul_peak(shapes: list[tuple[int, int, int]], reps: int = 200) -> dict:
 def update_rate(prior: bool, steps: int) -> float:
     import jax
 
-    from bench_iql import random_batches  # bench/ is on sys.path when a bench script runs
+    from bench_iql import random_batches, steps_per_second  # bench/ is on sys.path when a bench script runs
     from dmc.agents import CVAE, IQLConfig, Treatment, init_iql, make_update
     from dmc.train.loop import TrainConfig, make_chunk
 
@@ -78,13 +78,7 @@ def update_rate(prior: bool, steps: int) -> float:
     src, tar = random_batches(100_000, 11, 3)
     chunk = 500
     run = make_chunk(make_update(cfg, model), Treatment("dmc"), TrainConfig(), chunk)
-    state, _ = run(state, src, tar)
-    jax.block_until_ready(state)
-    t0 = time.perf_counter()
-    for _ in range(steps // chunk):
-        state, _ = run(state, src, tar)
-    jax.block_until_ready(state)
-    return steps / (time.perf_counter() - t0)
+    return steps_per_second(run, state, src, tar, steps, chunk)
 
 
 def main() -> None:
