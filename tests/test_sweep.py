@@ -163,3 +163,12 @@ def test_target_dir_reaches_every_run_and_a_missing_folder_is_refused(tmp_path):
     assert rec["target_dir"] == str(tmp_path)
     with pytest.raises(DmcError, match="target_dir .* is not a folder"):
         make_spec(tasks="t-a", algos=["ok"], target_dir=str(tmp_path / "nope"))
+
+
+def test_the_grid_runs_seed_major_so_no_worker_waits_on_a_shared_stage(tmp_path):
+    from dmc.experiments.sweep import make_spec, plan
+
+    spec = make_spec("test", tasks=["hopper-gravity-m-m", "hopper-kinematic-m-m"], algos=["dmc", "iql"],
+                     seeds=[0, 1], out=str(tmp_path / "s"))
+    order = [(j.seed, j.task, j.algo) for j in plan(spec)]
+    assert order == sorted(order, key=lambda x: x[0]) and [o[0] for o in order] == [0, 0, 0, 0, 1, 1, 1, 1]

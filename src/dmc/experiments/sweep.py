@@ -275,7 +275,9 @@ def plan(spec: SweepSpec, runner: Callable | None = None) -> list[Job]:
         files[task, role] = str(path)
     jobs = [Job(t, a, s, spec.profile, spec.overrides, runs_dir, spec.wandb, spec.publish,
                 files.get((t, "source")), files.get((t, "target")), runner, spec.target_dir)
-            for t in spec.tasks for a in spec.algos for s in spec.seeds]
+            for s in spec.seeds for t in spec.tasks for a in spec.algos]  # seed-major, see below
+    # seed-major: every task's first seed runs before any second seed, so that under stages_per=task a
+    # worker never waits on the stage lock while another worker makes the stages its seed shares
     unique: dict[str, Job] = {}
     for job in jobs:  # "tasks: a,a" or "seeds: 0,00" would run the same job twice in one folder
         unique.setdefault(check_name(job.name, "sweep run name"), job)
