@@ -1,4 +1,4 @@
-"""The hostile-input probe of issue 15, re-run on the tests' own fixtures: every case is a command a
+"""The hostile-input probe of the first hardening pass, re-run on the tests' own fixtures: every case is a command a
 new user or a bad file could give, and each must end in a clean error (exit 2, one line naming the
 problem, no traceback) -- never a traceback, and never exit 0 with a wrong result (silent-wrong).
 

@@ -1,4 +1,4 @@
-"""Run folders, cached stages and checkpoints never give a silently wrong result (issue 15, cases
+"""Run folders, cached stages and checkpoints never give a silently wrong result (the first hardening pass, cases
 1, 2, 4, 8, 11 and 12): each test here fails on the code before the change."""
 
 from __future__ import annotations
