@@ -210,12 +210,11 @@ def _policy_file(path: Path, best: bool) -> Path:
         if file.exists():
             return file
         if best and (path / POLICY_FILE).exists():
-            card = {}
             try:
-                card = json.loads(read_bounded(path / CARD_FILE, 1 << 20)) if (path / CARD_FILE).exists() else {}
-            except (NotReadable, ValueError):
-                pass
-            why = ((card.get("best") or {}).get("note") if isinstance(card, dict) else None) or \
+                card = _card_beside(path / POLICY_FILE) or {}
+            except DmcError:  # a broken card: the missing file is still the error to report
+                card = {}
+            why = (card.get("best") or {}).get("note") or \
                 "the run kept no best actor (it was never evaluated in a simulator, or it resumed from a " \
                 "checkpoint of an older dmc)"
             raise DmcError(f"{path}: no {BEST_FILE}: {why}; its final actor is {POLICY_FILE}")

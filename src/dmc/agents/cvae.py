@@ -82,10 +82,7 @@ def fold_state_norm(params, mean, std, obs_dim: int):
     """The CVAE of raw states equal to one trained on (s - mean) / std: the normalisation folded into
     the first layer of the encoder and of the decoder (both take the state first), so every user
     of the prior keeps passing raw states. W x~ + b = (W / std) s + (b - (mean / std) W)."""
-    import flax
-
-    p = flax.core.unfreeze(params) if hasattr(flax.core, "unfreeze") else params
-    p = jax.tree_util.tree_map(lambda x: x, p)  # a copy
+    p = jax.tree_util.tree_map(lambda x: x, params)  # new dicts: the caller's parameters stay as they are
     for part in ("encoder", "decoder"):
         layer = p["params"][part]["dense_0"]
         k = np.asarray(layer["kernel"])

@@ -17,6 +17,8 @@ import statistics
 from collections import defaultdict
 from pathlib import Path
 
+from dmc.paths import NotReadable, read_bounded
+
 STAGES = ("scores", "diffusion", "prior")
 
 
@@ -26,11 +28,9 @@ def _records(paths) -> list[dict]:
         root = Path(root)
         files = [root] if root.is_file() else sorted(root.rglob("*.json"))
         for f in files:
-            try:
-                if f.stat().st_size > 20_000_000 or not f.is_file():
-                    continue
-                rec = json.loads(f.read_text())
-            except (OSError, ValueError, UnicodeDecodeError):
+            try:  # regular files of a record's size only (dmc.paths.read_bounded)
+                rec = json.loads(read_bounded(f))
+            except (NotReadable, ValueError):  # UnicodeDecodeError is a ValueError
                 continue
             if isinstance(rec, dict) and isinstance(rec.get("stage_seconds"), dict) and "task" in rec and "algo" in rec:
                 out.append(rec)

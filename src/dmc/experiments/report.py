@@ -156,10 +156,15 @@ def _physics_label(rec: dict) -> dict:
     return {**rec, "profile": f"{rec.get('profile', 'unknown')}@{physics}"}
 
 
-def _inputs(rec: dict) -> str:
-    """A record's data, short: the first 8 hex digits of its source and target sha256 ("?" where unknown)."""
+def _inputs(rec: dict) -> tuple:
+    """A record's data: the sha256 of its source and target (None where unknown)."""
     inputs = rec.get("inputs") if isinstance(rec.get("inputs"), dict) else {}
-    return "source {}, target {}".format(*(str(inputs.get(k) or "?")[:8] for k in ("source", "target")))
+    return inputs.get("source"), inputs.get("target")
+
+
+def _short_inputs(rec: dict) -> str:
+    """``_inputs`` for a message: the first 8 hex digits of each ("?" where unknown)."""
+    return "source {}, target {}".format(*(str(h or "?")[:8] for h in _inputs(rec)))
 
 
 def _defaults_label(rec: dict) -> dict:
@@ -306,7 +311,7 @@ def load_records(paths) -> tuple[list[dict], list[dict], list[dict], list[dict]]
                 if earlier is not None and _inputs(earlier) != _inputs(obj):
                     # the same run's name, made from other data: not the same run, so never silently one row
                     skip(earlier["_from"], f"same task, algorithm, profile and seed as {where} but made from other "
-                                           f"inputs ({_inputs(earlier)} against {_inputs(obj)}): {where}, the later "
+                                           f"inputs ({_short_inputs(earlier)} against {_short_inputs(obj)}): {where}, the later "
                                            f"argument, is the one reported")
                 runs[_key(obj)] = {**obj, "_from": where}
     if not (runs or failed or estimators):
