@@ -144,11 +144,12 @@ def sample_normalized(module: Denoiser, params, y: np.ndarray, p: Profile, guida
 
 def generate(model: DiffusionModel, scores, n: int | None = None, guidance: float | None = None, seed: int = 0,
              kappa: float | None = None, action_bounds=(-1.0, 1.0), quiet: bool = False,
-             y: np.ndarray | None = None) -> tuple[Transitions, np.ndarray]:
+             y: np.ndarray | None = None, steps: int | None = None) -> tuple[Transitions, np.ndarray]:
     """Synthetic transitions and their condition values y (saved as their scores).
 
     ``scores`` are the source scores the percentiles come from; pass ``y`` to set conditions directly.
-    ``guidance`` 0 samples unconditionally (y is then drawn and returned but not used).
+    ``guidance`` 0 samples unconditionally (y is then drawn and returned but not used). ``steps``
+    overrides the profile's Heun steps (the sampler-budget measurements).
     """
     p = model.profile
     w = p.guidance if guidance is None else float(guidance)
@@ -158,14 +159,14 @@ def generate(model: DiffusionModel, scores, n: int | None = None, guidance: floa
         y = condition_values(scores, n, k, seed)
     y = np.asarray(y, np.float32).reshape(-1)
     xn = sample_normalized(model.module, model.params, model.normalizer.normalize_y(y), p, w, seed=seed,
-                           quiet=quiet)
+                           steps=steps, quiet=quiet)
     x = model.normalizer.unnormalize(xn)
     bad = ~np.isfinite(x).all(axis=1)
     if bad.any():
         raise DmcError(f"diffusion sampling produced {int(bad.sum())} non-finite samples; "
                        "the model diverged (try a lower lr or more training)")
     meta = {"synthetic": 1, "generator": "dmc.diffusion", "profile": p.name, "guidance": w, "kappa": k,
-            "seed": seed, "sample_steps": p.sample_steps}
+            "seed": seed, "sample_steps": int(steps or p.sample_steps)}
     return unpack(x, model.layout, action_bounds, metadata=meta), y
 
 
