@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dmc.benchmark import random_policy, rollout
+from dmc.behavior import random_policy, rollout
 from dmc.data import Transitions, concatenate, load, read_npz, write_npz
 from dmc.domains import Simulator, get_domain
 from dmc.paths import dmc_home

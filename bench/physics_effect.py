@@ -11,7 +11,7 @@ import json
 
 import numpy as np
 
-from dmc.benchmark.policies import load_policy
+from dmc.behavior.policies import load_policy
 from dmc.evaluate import evaluate_policy
 
 POLICIES = [("hopper-source", "expert"), ("hopper-source", "medium"), ("walker2d-source", "expert"),

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dmc.agents.cvae import CVAE, CVAEConfig, dataset_log_prob, train_cvae
-from dmc.benchmark.policies import load_policy
+from dmc.behavior.policies import load_policy
 from dmc.data import load
 from dmc.stamp import stamp
 

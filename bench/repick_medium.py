@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from dmc.benchmark.policies import MEDIUM_RETURN, repick_medium
+from dmc.behavior.policies import MEDIUM_RETURN, repick_medium
 from dmc.domains import get_domain
 
 

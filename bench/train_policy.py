@@ -3,8 +3,8 @@
     python bench/train_policy.py --domain walker2d-source --steps 1000000 --out runs/sac/walker2d-source \
         [--init-from walker2d-source] [--export-every 50000] [--seed 0] [--keep bench/sac/walker2d-source]
 
-Runs ``dmc.benchmark.sac.train_sac`` in segments of ``--export-every`` steps and after each segment
-writes the current expert/medium/replay picks to ``src/dmc/benchmark/weights/<domain>/`` (or
+Runs ``dmc.behavior.sac.train_sac`` in segments of ``--export-every`` steps and after each segment
+writes the current expert/medium/replay picks to ``src/dmc/behavior/weights/<domain>/`` (or
 ``--dest``), so a long job that is stopped still leaves usable, committable policies: the run folder
 itself (replay buffer, optimiser state) is too big to commit and is lost with the machine.
 ``--init-from D`` starts the actor from D's bundled expert (fine-tuning a source expert in a shifted
@@ -30,9 +30,69 @@ import numpy as np
 from flax import serialization
 from flax.traverse_util import unflatten_dict
 
-from dmc.benchmark.policies import WEIGHTS, export_policies, read_card
-from dmc.benchmark.sac import SACConfig, init_state, keep_run, restore_run, train_sac
+from dmc import checkpoint
+from dmc.actors import actor_tensors
+from dmc.behavior.policies import WEIGHTS, export_policies, read_card
+from dmc.behavior.sac import (ACTOR_FORMAT, RESUME_FORMAT, STATE_FORMAT, SACConfig, _is_resume, _is_state,
+                              init_state, read_snapshot, train_sac)
 from dmc.domains import get_domain
+from dmc.paths import atomic_path, write_text_atomic
+
+
+# What of a run is committed to git as it trains, and how a new machine gets it back.
+
+def write_resume(run_dir: "str | Path", path: "str | Path") -> int:
+    """Copy the small part of a run worth committing out of ``run_dir/state.msgpack``: actor,
+    critics, target critics and the entropy temperature (1.5 MB for HalfCheetah). The optimiser
+    moments and the replay buffer are left out (twice and a hundred times that size);
+    `train_sac(resume_from=...)` rebuilds both. Returns the step it holds."""
+    blob = checkpoint.read(Path(run_dir) / "state.msgpack", STATE_FORMAT, "SAC state", legacy=_is_state)
+    st = blob["state"]
+    small = {"actor": st["actor"]["params"], "critic": st["critic"]["params"], "target": st["target"],
+             "log_alpha": st["alpha"]["params"]["log_alpha"], "step": blob["step"], "episode": blob["episode"],
+             "rng": blob["rng"]}
+    checkpoint.write(path, small, RESUME_FORMAT)
+    return int(blob["step"])
+
+
+def keep_run(run: Path, keep: Path, every: int, dense_until: int, picks=()) -> int:
+    """Copy the committable part of ``run`` into ``keep``: the curve, the config, `write_resume`'s
+    file and the actor snapshots a later pick may need (every evaluation up to ``dense_until``
+    steps, then every ``every``), and those of the current ``picks`` (steps), which can sit in
+    between. Returns the step kept."""
+    from safetensors.numpy import save_file
+
+    (keep / "snapshots").mkdir(parents=True, exist_ok=True)
+    for name in ("curve.jsonl", "config.json", "resumed.jsonl"):
+        if (run / name).exists():
+            write_text_atomic(keep / name, (run / name).read_text())
+    for snap in sorted((run / "snapshots").glob("step_*.msgpack")):
+        step = int(snap.stem.split("_")[1])
+        dest = keep / "snapshots" / f"{snap.stem}.safetensors"
+        if (step <= dense_until or step % every == 0 or step in picks) and not dest.exists():
+            with atomic_path(dest) as tmp:
+                save_file(actor_tensors(read_snapshot(snap)), str(tmp))
+    return write_resume(run, keep / "resume.msgpack")
+
+
+def restore_run(keep: Path, run: Path) -> str | None:
+    """Put a kept run back into a run folder that has no state (a new machine); returns the resume
+    file for `train_sac(resume_from=...)`, or None where there is nothing to restore."""
+    from safetensors.numpy import load_file
+
+    resume = keep / "resume.msgpack"
+    if (run / "state.msgpack").exists() or not resume.exists():
+        return None
+    step = int(checkpoint.read(resume, RESUME_FORMAT, "SAC resume file", legacy=_is_resume)["step"])
+    (run / "snapshots").mkdir(parents=True, exist_ok=True)
+    rows = [r for r in (keep / "curve.jsonl").read_text().splitlines() if r.strip() and json.loads(r)["step"] <= step]
+    write_text_atomic(run / "curve.jsonl", "".join(r + "\n" for r in rows))
+    if (keep / "resumed.jsonl").exists():
+        write_text_atomic(run / "resumed.jsonl", (keep / "resumed.jsonl").read_text())
+    for snap in (keep / "snapshots").glob("step_*.safetensors"):
+        tree = {"params": unflatten_dict({tuple(k.split(".")): v for k, v in load_file(str(snap)).items()})}
+        checkpoint.write(run / "snapshots" / f"{snap.stem}.msgpack", tree, ACTOR_FORMAT)
+    return str(resume)
 
 
 def bundled_actor_params(domain: str, cfg: SACConfig):

@@ -30,7 +30,7 @@ def otdf():
 def random_policy_files(tmp_path_factory):
     """source.hdf5 (600 hopper-source rows) and target.hdf5 (300 hopper-gravity rows) of the random
     policy: the smallest files every algorithm runs end to end on."""
-    from dmc.benchmark import random_policy, rollout
+    from dmc.behavior import random_policy, rollout
     from dmc.data import write_hdf5
 
     d = tmp_path_factory.mktemp("random_policy_data")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dmc.agents import CVAEConfig, IQLConfig, Treatment, elbo, expectile_loss, init_iql, make_update, td_loss, train_cvae
-from dmc.benchmark import random_policy, rollout
+from dmc.behavior import random_policy, rollout
 from dmc.train import TrainConfig, train_offline
 
 

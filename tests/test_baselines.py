@@ -11,7 +11,7 @@ from dmc.agents.bosa import bosa_q_loss
 from dmc.agents.srpo import SRPOConfig, init_srpo, make_srpo_update, srpo_bonus
 from dmc.agents.state import IQLState
 from dmc.agents.treatments import keep_top
-from dmc.benchmark import random_policy, rollout
+from dmc.behavior import random_policy, rollout
 from dmc.data import write_hdf5
 from dmc.errors import DmcError
 from dmc.experiments import ALGOS, get_algo, get_run_profile, run

@@ -55,7 +55,7 @@ def test_every_writer_uses_it():
     import inspect
     from importlib import import_module
 
-    for name in ("dmc.benchmark.sac", "dmc.diffusion.generate", "dmc.diffusion.train", "dmc.experiments.pipeline",
+    for name in ("dmc.behavior.sac", "dmc.diffusion.generate", "dmc.diffusion.train", "dmc.experiments.pipeline",
                  "dmc.train.loop"):
         module = import_module(name)
         src = inspect.getsource(module)

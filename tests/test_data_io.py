@@ -2,7 +2,7 @@ import h5py
 import numpy as np
 import pytest
 
-from dmc.benchmark import random_policy, rollout
+from dmc.behavior import random_policy, rollout
 from dmc.data import (
     DatasetError, Transitions, concatenate, load, read_hdf5, recover_timeouts, summarize, write_hdf5,
     write_npz,
@@ -199,7 +199,7 @@ def test_minari_id_loads_through_minaris_api_and_is_pinned_by_hash(tmp_path, mon
 def test_data_check_on_a_source_domain_gives_an_absolute_verdict(tmp_path, capsys):
     import json
 
-    from dmc.benchmark.make import make_dataset
+    from dmc.behavior.make import make_dataset
     from dmc.cli import main
 
     path, _ = make_dataset("hopper-source", "medium", size=300, seed=0, out=tmp_path / "src.hdf5")

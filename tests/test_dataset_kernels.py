@@ -11,8 +11,8 @@ import time
 
 import pytest
 
-from dmc.benchmark import kernels
-from dmc.benchmark.make import default_path
+from dmc.behavior import kernels
+from dmc.behavior.make import default_path
 from dmc.errors import DmcError
 
 pytestmark = pytest.mark.skipif(not kernels.has_reference(),
@@ -66,7 +66,7 @@ def test_the_child_ends_when_the_process_that_started_it_is_killed(tmp_path):
     args = {"domain": "hopper-source", "quality": "medium", "size": 10 ** 6, "episodes": None, "seed": 0,
             "out": str(out), "summary": str(tmp_path / "s.json"), "error": str(tmp_path / "e.txt")}
     child_code = (f"import os, sys; open({str(pid_file)!r}, 'w').write(str(os.getpid())); "
-                  "from dmc.benchmark import kernels; sys.exit(kernels._child(sys.argv[1:]))")
+                  "from dmc.behavior import child; sys.exit(child.main(sys.argv[1:]))")
     parent_code = ("import os, subprocess, sys; subprocess.run([sys.executable, '-c', sys.argv[1], sys.argv[2]], "
                    "env={**os.environ, 'OPENBLAS_CORETYPE': 'Haswell'})")
     parent = subprocess.Popen([sys.executable, "-c", parent_code, child_code, json.dumps(args)])

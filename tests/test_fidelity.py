@@ -2,7 +2,7 @@ import json
 
 import pytest
 
-from dmc.benchmark import random_policy, rollout
+from dmc.behavior import random_policy, rollout
 from dmc.cli import main
 from dmc.data import fidelity
 

@@ -8,9 +8,10 @@ import h5py
 import numpy as np
 import pytest
 
-from dmc.benchmark import random_policy, rollout
+from dmc.behavior import random_policy, rollout
 from dmc.cli import main
 from dmc.data import write_npz
+from dmc.errors import DmcError
 from helpers import tiny
 
 
@@ -65,6 +66,20 @@ def test_oracle_conditional_raw_and_hdf5(files, tmp_path, capsys):
     with h5py.File(out, "r") as f:
         assert f["scores"].shape == (400,) and f["oracle_gap"].shape == (400,)
         assert json.loads(f.attrs["config"])["config"]["k"] == 3
+        scores, gap = f["scores"][()], f["oracle_gap"][()]
+    from dmc.gap import load_scores
+
+    result, extra, meta = load_scores(out)  # the reader of what `dmc gap --out` writes, in both formats
+    assert np.array_equal(result.scores, scores) and np.array_equal(extra["oracle_gap"], gap)
+    assert result.config["k"] == 3 and meta["inputs"]["source"]["sha256"] == rep["inputs"]["source"]["sha256"]
+    npz = tmp_path / "scores.npz"
+    run_json(capsys, ["gap", "--source", str(files / "source.npz"), "--target", str(files / "target.npz"),
+                      "--estimator", "knn-conditional", "--raw", "--k", "3", "--out", str(npz), "--no-figures"])
+    again, _, _ = load_scores(npz)
+    assert np.array_equal(again.scores, result.scores) and np.array_equal(again.rho_sa, result.rho_sa)
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    with pytest.raises(DmcError, match="junk.npz: not a readable score file"):
+        load_scores(tmp_path / "junk.npz")
 
 
 def test_synthetic_source_without_qpos_and_default_cache(files, capsys):

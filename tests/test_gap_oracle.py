@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dmc.benchmark import random_policy, rollout
+from dmc.behavior import random_policy, rollout
 from dmc.errors import DmcError
 from dmc.gap import auroc, oracle_gap, oracle_metrics
 

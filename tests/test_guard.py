@@ -36,7 +36,7 @@ def machine() -> dict:
 
 def guard_runs(folder: Path) -> dict:
     """The two runs' curves on the random-policy files made here (hopper, fixed seeds)."""
-    from dmc.benchmark import random_policy, rollout
+    from dmc.behavior import random_policy, rollout
     from dmc.data import write_hdf5
     from dmc.experiments import get_run_profile, run
 

@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from dmc.benchmark.make import make_dataset
-from dmc.benchmark.rollout import random_policy
+from dmc.behavior.make import make_dataset
+from dmc.behavior.rollout import random_policy
 from dmc.cli import main
 from dmc.domains import get_domain
 from dmc.evaluate import evaluate_policy

@@ -14,7 +14,7 @@ import pytest
 from flax import serialization
 
 import dmc
-from dmc.benchmark.policies import WEIGHTS
+from dmc.behavior.policies import WEIGHTS
 from dmc.cli import main
 from dmc.data import load
 from dmc.errors import DmcError

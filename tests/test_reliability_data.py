@@ -104,7 +104,7 @@ def test_fidelity_refuses_sample_zero(small_file):
 
 
 def test_make_dataset_refuses_a_negative_seed(tmp_path):
-    from dmc.benchmark.make import make_dataset
+    from dmc.behavior.make import make_dataset
 
     with pytest.raises(DmcError, match="seed -1"):
         make_dataset("hopper-source", "random", size=10, seed=-1, out=tmp_path / "x.hdf5")
@@ -137,7 +137,7 @@ def test_data_make_size_marks_every_cut_piece_as_a_timeout(tmp_path, capsys):
 
 
 def test_rollout_parallel_envs_keep_pieces_contiguous_and_within_the_time_limit():
-    from dmc.benchmark.rollout import random_policy, rollout
+    from dmc.behavior.rollout import random_policy, rollout
 
     data = rollout("halfcheetah-gravity", random_policy(6), size=130, seed=2, max_episode_steps=50, num_envs=4)
     assert len(data) == 130
@@ -151,7 +151,7 @@ def test_rollout_parallel_envs_keep_pieces_contiguous_and_within_the_time_limit(
 
 def test_medium_expert_size_parts_are_not_glued(tmp_path):
     """Two rollouts concatenated: the medium part's cut pieces must not run into the expert part."""
-    from dmc.benchmark.make import make_dataset
+    from dmc.behavior.make import make_dataset
 
     path, s = make_dataset("hopper-source", "medium-expert", size=240, seed=0, out=tmp_path / "me.hdf5")
     data = load(path)
@@ -174,7 +174,7 @@ def test_an_old_style_file_without_cut_marks_still_loads(tmp_path):
 
 
 def test_default_cache_name_is_versioned_so_old_made_files_are_not_reused(tmp_path, monkeypatch):
-    from dmc.benchmark.make import default_path
+    from dmc.behavior.make import default_path
 
     monkeypatch.setenv("DMC_HOME", str(tmp_path))
     name = default_path("hopper-source", "medium", 0, None, None).name
@@ -272,7 +272,7 @@ def test_check_for_domain_reads_the_files_metadata_domain(tmp_path, made_in, exp
 
 
 def test_check_for_domain_on_made_files_in_both_formats(tmp_path):
-    from dmc.benchmark.make import make_dataset
+    from dmc.behavior.make import make_dataset
 
     for name in ("src.hdf5", "src.npz"):
         path, _ = make_dataset("hopper-source", "random", size=40, seed=0, out=tmp_path / name)

@@ -266,7 +266,7 @@ def test_a_run_folder_in_use_is_refused_and_stale_temps_are_cleaned(random_polic
 # --- case 10: the data are checked against the task before anything runs --------------------------------------
 
 def test_a_run_refuses_swapped_files_and_a_target_too_small_to_learn_from(random_policy_files, profile, tmp_path):
-    from dmc.benchmark.make import make_dataset
+    from dmc.behavior.make import make_dataset
 
     made, _ = make_dataset("hopper-source", "medium", size=300, seed=0, out=tmp_path / "src.hdf5")
     with pytest.raises(DmcError, match="swapped"):  # its metadata/domain says hopper-source

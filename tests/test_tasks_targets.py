@@ -174,7 +174,7 @@ def test_tasks_json_with_the_target_folder(otdf, monkeypatch, capsys):
     assert all(r["target"]["available"] and r["target"]["status"] == "ok" for r in rows)
     assert all(Path(r["target"]["path"]) == otdf / r["target"]["file"] for r in rows)
     by = {r["task"]: r for r in rows}
-    from dmc.benchmark.make import can_make
+    from dmc.behavior.make import can_make
 
     # ant's policies are trained in segments (bench/train_policy.py) and may be exported here already
     assert by["ant-kinematic-me-m"]["source"] == {"domain": "ant-source", "quality": "medium-expert",
@@ -243,7 +243,7 @@ def _profile():
 
 def test_load_datasets_ant_target_is_the_published_file(otdf, tmp_path):
     """Ant's 111-wide published observations load as 27 wide beside a (tiny) ant source."""
-    from dmc.benchmark import random_policy, rollout
+    from dmc.behavior import random_policy, rollout
     from dmc.data import write_hdf5
     from dmc.experiments.pipeline import _load_datasets
 

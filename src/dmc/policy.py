@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dmc.benchmark.policies import actor_tensors
+from dmc.actors import actor_tensors
 from dmc.errors import DmcError
 from dmc.evaluate import EVAL_SEED, evaluate_policy
 from dmc.paths import NotReadable, atomic_path, file_sha256, read_bounded, write_text_atomic

@@ -91,7 +91,7 @@ ABSOLUTE_MATCH = 1e-5  # a made or published file replays at ~1e-7 in its own do
 
 
 def run_make(args) -> int:
-    from dmc.benchmark.make import make_dataset, out_format
+    from dmc.behavior.make import make_dataset, out_format
     from dmc.paths import check_output
 
     if args.out:

@@ -22,6 +22,7 @@ import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
 
+from dmc.data.qualities import QUALITIES, TARGET_SHORT
 from dmc.errors import DmcError
 from dmc.paths import atomic_path, dmc_home, file_sha256
 
@@ -34,7 +35,7 @@ FETCH_HINT = "dmc data fetch otdf --from DIR (a folder holding the files) or dmc
 ROBOTS = ("hopper", "walker2d", "halfcheetah", "ant")
 SHIFT_PART = {"gravity": "gravity_0.5", "kinematic": "kinematic"}
 QUALITY_PART = {"medium": "medium", "medium-expert": "medium_expert", "expert": "expert"}
-QUALITY_SHORT = {"m": "medium", "me": "medium-expert", "e": "expert"}
+QUALITY_SHORT = {q: QUALITIES[q] for q in TARGET_SHORT}
 
 # sha256 of each published file (shared/data/otdf/README.md; checked against the files with sha256sum).
 SHA256 = {

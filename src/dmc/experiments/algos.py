@@ -35,6 +35,12 @@ class Algo:
     # profile fields the algorithm is defined by (dmc-official: the official joint TD mean, 10 prior latents)
     profile_fixed: tuple[tuple[str, object], ...] = ()
     cvae_steps_max: int | None = None  # a cap on the prior's training steps (OTDF's table: 1e4)
+    display: str = ""  # the name in reports and figures (default: ``name``)
+    paper_column: int | None = None  # its column in the paper's Table 1 (reports keep that order)
+
+    @property
+    def label(self) -> str:
+        return self.display or self.name
 
     def lambda_for(self, shift: str) -> float:
         """The policy-prior coefficient for a task with this shift."""
@@ -80,20 +86,27 @@ ROBUST_SWITCHES = (("actor_loss", "mse"), ("actor_log_std", "param"), ("cvae_los
 ALGOS = {
     # DmC and the paper's baselines
     "dmc": Algo("dmc", "knn", True, _DMC, 0.1,
+                display="DmC", paper_column=6,
                 description="DmC: k-NN scores, guided diffusion, weighted+filtered source TD, CVAE prior"),
     "iql": Algo("iql", None, False, Treatment("uniform"), 0.0,
+                display="IQL", paper_column=0,
                 description="IQL on source ∪ target (the paper's IQL row)"),
     "dara": Algo("dara", "classifier", False, Treatment("dara", alpha=0.1, clip=10.0), 0.0,
+                 display="DARA", paper_column=1,
                  description="DARA: domain-classifier reward penalty r - 0.1 clip(Delta_r, ±10), IQL"),
     "bosa": Algo("bosa", "dynamics", False, Treatment("bosa"), 0.1, learner="bosa", prior_data="mix",
+                 display="BOSA", paper_column=2,
                  description="BOSA: TD only where the target-dynamics CVAE ensemble supports s', value penalty "
                              "0.1 E_src[Q], SPOT-style supported policy (lambda_pi 0.1)"),
     "srpo": Algo("srpo", None, False, Treatment("uniform"), 0.0, learner="srpo",
+                 display="SRPO", paper_column=3,
                  description="SRPO: source rewards + 0.1 D(s)/(1-D(s)), D trained on top-50%-V states, IQL"),
     "igdf": Algo("igdf", "contrastive", False, Treatment("igdf", xi=0.25, alpha=1.0), 0.0,
+                 display="IGDF", paper_column=4,
                  description="IGDF: contrastive score h, keep the top 75% of each source batch, TD weight 1.0 h"),
     "otdf": Algo("otdf", "transport", False, Treatment("otdf", xi=0.2), 0.5, cvae_lambda_kinematic=0.1,
                  cvae_steps_max=10_000,
+                 display="OTDF", paper_column=5,
                  description="OTDF: OT deviation d (cosine Sinkhorn), keep the top 80%, TD weight exp(d), "
                              "CVAE prior 0.5 (gravity) / 0.1 (kinematic)"),
     # a reference outside the paper: what the target data alone is worth

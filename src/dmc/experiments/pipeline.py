@@ -54,7 +54,7 @@ def dataset_path(domain: str, quality: str, profile: RunProfile, seed: int, role
     return its path and sha256.
 
     A made file's sha256 is kept beside it (``NAME.sha256``); a file that no longer has it is made again."""
-    from dmc.benchmark.make import default_path, make_dataset
+    from dmc.behavior.make import default_path, make_dataset
 
     size = profile.source_size if role == "source" else None
     episodes = profile.target_episodes if role == "target" else None
@@ -275,7 +275,7 @@ def _load_role(domain: str, quality: str, p: RunProfile, given, role: str,
     d = get_domain(domain)
     published, key = None, (d.robot.name, d.shift, quality)
     if not given and role == "target" and key in otdf.PUBLISHED:  # OTDF published m, me, e only
-        from dmc.benchmark.make import can_make
+        from dmc.behavior.make import can_make
 
         published = otdf.find_published(key, target_dir)  # a sha256 mismatch raises
         if published is None:

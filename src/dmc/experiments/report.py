@@ -27,14 +27,18 @@ from pathlib import Path
 
 import numpy as np
 
+from dmc.data.qualities import SHORT_OF
 from dmc.errors import DmcError
 from dmc.experiments import aggregate as agg
-from dmc.experiments.tasks import SHORT_OF, parse_task
+from dmc.experiments.algos import ALGOS
+from dmc.experiments.tasks import parse_task
 from dmc.names import ALLOWED, name_problem
 from dmc.paths import RECORD_LIMIT, NotReadable, check_output, read_bounded, write_text_atomic
 
-ALGO_ORDER = ("iql", "dara", "bosa", "srpo", "igdf", "otdf", "dmc")  # the paper's column order
-DISPLAY = {"iql": "IQL", "dara": "DARA", "bosa": "BOSA", "srpo": "SRPO", "igdf": "IGDF", "otdf": "OTDF", "dmc": "DmC"}
+# the paper's column order and the display names, from the algorithm table
+ALGO_ORDER = tuple(a.name for a in sorted((a for a in ALGOS.values() if a.paper_column is not None),
+                                          key=lambda a: a.paper_column))
+DISPLAY = {a.name: a.label for a in ALGOS.values()}
 ROBOT_SHORT = {"ant": "Ant", "halfcheetah": "Half", "hopper": "Hopp", "walker2d": "Walker"}
 SOURCE_ORDER = ("m", "me", "mr", "r", "e")  # the paper's row order; r and e are not in its tables
 TARGET_ORDER = ("m", "me", "e", "r", "mr")

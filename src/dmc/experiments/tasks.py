@@ -4,13 +4,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from dmc.data.qualities import QUALITIES, SHORT_OF
+from dmc.data.qualities import SOURCE_SHORT as SOURCE_QUALITIES
+from dmc.data.qualities import TARGET_SHORT as TARGET_QUALITIES
 from dmc.domains import ROBOTS, get_domain
 from dmc.errors import DmcError
-
-QUALITY_SHORT = {"r": "random", "m": "medium", "mr": "medium-replay", "me": "medium-expert", "e": "expert"}
-SHORT_OF = {v: k for k, v in QUALITY_SHORT.items()}
-SOURCE_QUALITIES = ("m", "mr", "me")
-TARGET_QUALITIES = ("m", "me", "e")
 
 
 @dataclass(frozen=True)
@@ -78,9 +76,9 @@ def parse_task(name: str) -> Task:
     if shift == "source":
         raise DmcError(f"task {name!r}: the target shift must be gravity or kinematic")
     for q, role in ((sq, "source"), (tq, "target")):
-        if q not in QUALITY_SHORT:
-            raise DmcError(f"task {name!r}: unknown {role} quality {q!r}; expected one of {', '.join(QUALITY_SHORT)}")
-    return Task(robot, shift, QUALITY_SHORT[sq], QUALITY_SHORT[tq])
+        if q not in QUALITIES:
+            raise DmcError(f"task {name!r}: unknown {role} quality {q!r}; expected one of {', '.join(QUALITIES)}")
+    return Task(robot, shift, QUALITIES[sq], QUALITIES[tq])
 
 
 def paper_tasks() -> list[Task]:
@@ -91,11 +89,11 @@ def paper_tasks() -> list[Task]:
 def task_table(target_dir=None) -> list[dict]:
     """The paper's 72 tasks with their data and whether each side is available here (JSON-ready).
 
-    ``source``: the D4RL-style dataset spec (domain, quality, size as ``dmc.benchmark.make`` resolves
+    ``source``: the D4RL-style dataset spec (domain, quality, size as ``dmc.behavior.make`` resolves
     it) and whether the bundled behaviour policies can make it. ``target``: the published OTDF file and
     its status in the target folder (``dmc.data.otdf``: ``target_dir``, else $DMC_TARGET_DIR, else
     $DMC_HOME/targets/otdf): "ok" (there, right sha256), "missing" or "mismatch"."""
-    from dmc.benchmark.make import can_make, resolve_amount
+    from dmc.behavior.make import can_make, resolve_amount
     from dmc.data import otdf
 
     folder, origin = otdf.target_folder(target_dir)

@@ -1,69 +1,26 @@
 """Bundled behaviour policies: SAC actors as safetensors, one folder and one card per domain.
 
-``src/dmc/benchmark/weights/<domain>/`` holds ``expert.safetensors``, ``medium.safetensors`` and,
+``src/dmc/behavior/weights/<domain>/`` holds ``expert.safetensors``, ``medium.safetensors`` and,
 for source domains, ``replay_00.safetensors ...`` (the checkpoints from random to medium that
 medium-replay data is drawn from), plus ``card.json`` (training steps, seed, network, and each kept
 checkpoint's return, mean ± std over 10 episodes). ``export_policies`` picks them from a SAC run.
-
-The actor runs in NumPy when making datasets: a 2-layer MLP on a batch of a few envs is faster
-without a jit dispatch, and its output does not depend on XLA's thread count.
+The actor itself (``NumpyActor``) lives in ``dmc.actors``.
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from safetensors.numpy import load_file, save_file
 
+from dmc.actors import NumpyActor, actor_from_tensors, actor_tensors
 from dmc.domains import get_domain
 from dmc.errors import DmcError
 from dmc.paths import atomic_path, write_text_atomic
 
 WEIGHTS = Path(__file__).parent / "weights"
-LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
-
-
-@dataclass(frozen=True)
-class NumpyActor:
-    """The SAC tanh-Gaussian actor: layers of (W, b); the last outputs [mean, log_std]."""
-
-    layers: tuple[tuple[np.ndarray, np.ndarray], ...]
-    name: str = ""
-
-    def dist(self, obs: np.ndarray):
-        x = np.asarray(obs, np.float32)
-        for i, (w, b) in enumerate(self.layers):
-            x = x @ w + b
-            if i < len(self.layers) - 1:
-                x = np.maximum(x, 0.0)
-        mean, log_std = np.split(x, 2, axis=-1)
-        return mean, np.clip(log_std, LOG_STD_MIN, LOG_STD_MAX)
-
-    def __call__(self, obs: np.ndarray, rng: np.random.Generator, deterministic: bool = False) -> np.ndarray:
-        mean, log_std = self.dist(obs)
-        if deterministic:
-            return np.tanh(mean)
-        return np.tanh(mean + np.exp(log_std) * rng.standard_normal(mean.shape).astype(np.float32))
-
-
-def actor_tensors(params) -> dict[str, np.ndarray]:
-    """Flatten Flax actor params into safetensors names like ``Dense_0.kernel``."""
-    from flax import serialization
-    from flax.traverse_util import flatten_dict
-
-    flat = flatten_dict(serialization.to_state_dict(params)["params"], sep=".")
-    return {k: np.asarray(v, np.float32) for k, v in flat.items()}
-
-
-def actor_from_tensors(t: dict[str, np.ndarray], name: str = "") -> NumpyActor:
-    n = len({k.split(".")[0] for k in t})
-    layers = tuple((t[f"Dense_{i}.kernel"], t[f"Dense_{i}.bias"]) for i in range(n))
-    return NumpyActor(layers, name)
-
-
 def load_policy(domain: str, which: str) -> NumpyActor:
     """A bundled policy: ``which`` is ``expert``, ``medium`` or ``replay_NN``."""
     d = get_domain(domain)
@@ -153,14 +110,14 @@ def export_policies(run_dir: "str | Path", domain: str, dest: "str | Path | None
     for old in dest.glob("*.safetensors"):
         old.unlink()
     card = {"domain": d.key, "physics": config.get("physics", "native"),  # trained in; older runs: native
-            "algorithm": "SAC (dmc.benchmark.sac)", "seed": config["seed"],
+            "algorithm": "SAC (dmc.behavior.sac)", "seed": config["seed"],
             "network": {"hidden": config["hidden"], "layers": config["layers"], "critic": "twin, LayerNorm"},
             "batch": config["batch"], "utd": config["utd"], "lr": config["lr"], "warmup": config["warmup"],
             "training_steps": last, "fine_tuned_from": source_run,
             "evaluation": "deterministic (tanh of the mean), 10 episodes", "medium_in_band": picks["medium_in_band"],
             "medium_rule": picks["medium_rule"], "medium_target": picks["medium_target"],
             "checkpoints": {}}
-    from dmc.benchmark.sac import read_snapshot
+    from dmc.behavior.sac import read_snapshot
 
     for name, row in chosen.items():
         tensors = actor_tensors(read_snapshot(run_dir / "snapshots" / f"step_{row['step']:08d}.msgpack"))
@@ -174,7 +131,7 @@ def export_policies(run_dir: "str | Path", domain: str, dest: "str | Path | None
 
 def policy_revision(domain: str) -> int:
     """The card's ``revision`` (1 when absent): bumped when a domain's bundled weights change, so that
-    datasets cached under the old weights are not reused (``dmc.benchmark.make.default_path``)."""
+    datasets cached under the old weights are not reused (``dmc.behavior.make.default_path``)."""
     return int(_card_or_empty(domain).get("revision", 1))
 
 

@@ -11,15 +11,15 @@ from __future__ import annotations
 from pathlib import Path
 
 from dmc import __version__
-from dmc.benchmark.kernels import cache_suffix, make_in_child, needs_child
-from dmc.benchmark.policies import WEIGHTS, load_policy, policy_revision, replay_revision, replay_sequence
-from dmc.benchmark.rollout import random_policy, rollout
+from dmc.behavior.kernels import cache_suffix, make_in_child, needs_child
+from dmc.behavior.policies import WEIGHTS, load_policy, policy_revision, replay_revision, replay_sequence
+from dmc.behavior.rollout import random_policy, rollout
 from dmc.data import concatenate, summarize, write_hdf5, write_npz
+from dmc.data.qualities import QUALITIES
 from dmc.domains import get_domain
 from dmc.errors import DmcError
 from dmc.paths import dmc_home
 
-QUALITIES = {"r": "random", "m": "medium", "mr": "medium-replay", "me": "medium-expert", "e": "expert"}
 # D4RL-like sizes for source data; target data is 5 trajectories (ODRL/OTDF).
 SOURCE_SIZES = {"random": 1_000_000, "medium": 1_000_000, "medium-expert": 2_000_000, "expert": 1_000_000}
 TARGET_EPISODES = 5
@@ -152,7 +152,7 @@ def make_dataset(domain: str, quality: str, size: int | None = None, episodes: i
 
     ``out`` ending in ``.hdf5``/``.h5`` gives a D4RL-format HDF5 file, ``.npz`` a NumPy archive
     (both read back by ``dmc.data.load``); any other name is refused before anything is collected.
-    The rollouts run on the reference OpenBLAS kernels (``dmc.benchmark.kernels``), so the same
+    The rollouts run on the reference OpenBLAS kernels (``dmc.behavior.kernels``), so the same
     arguments give the same bytes on every x86-64 machine; ``DMC_DATASET_KERNELS=native`` does not.
     """
     d = get_domain(domain)

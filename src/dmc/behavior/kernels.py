@@ -23,7 +23,6 @@ import functools
 import json
 import os
 import platform
-import signal
 import subprocess
 import sys
 import tempfile
@@ -89,45 +88,9 @@ def make_in_child(domain: str, quality: str, size: int | None, episodes: int | N
                 "out": str(out), "summary": str(summary), "error": str(error)}
         env = {**os.environ, "OPENBLAS_CORETYPE": REFERENCE, SWITCH: "reference"}
         # stdout and stderr pass through: the child's progress bars show as the parent's would
-        proc = subprocess.run([sys.executable, "-m", "dmc.benchmark.kernels", json.dumps(args)], env=env)
+        proc = subprocess.run([sys.executable, "-m", "dmc.behavior.child", json.dumps(args)], env=env)
         if proc.returncode != 0 or not summary.exists():
             why = error.read_text().strip() if error.exists() else "see its output above"
             raise DmcError(f"making {out} on the reference kernels ({REFERENCE}) in a child process failed "
                            f"(exit {proc.returncode}): {why}")
         return json.loads(summary.read_text())
-
-
-def _end_with_parent() -> None:
-    """Linux: SIGTERM this process when its parent dies (prctl PR_SET_PDEATHSIG)."""
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        try:
-            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
-        except (OSError, AttributeError):
-            pass
-
-
-def _child(argv: list[str]) -> int:
-    _end_with_parent()  # before the slow imports: a parent killed meanwhile takes this process with it
-    args = json.loads(argv[0])
-    error = Path(args["error"])
-    if not on_reference():
-        error.write_text(f"OPENBLAS_CORETYPE={REFERENCE} did not give the reference kernels here (OpenBLAS runs "
-                         f"{openblas_kernels()}); set {SWITCH}=native to make this machine's own bytes")
-        return 3
-    from dmc.benchmark.make import make_dataset
-    from dmc.paths import write_text_atomic
-
-    try:
-        _, summary = make_dataset(args["domain"], args["quality"], size=args["size"], episodes=args["episodes"],
-                                  seed=args["seed"], out=args["out"])
-    except DmcError as e:
-        error.write_text(str(e))
-        return 2
-    write_text_atomic(Path(args["summary"]), json.dumps(summary))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(_child(sys.argv[1:]))

@@ -1,15 +1,17 @@
 """SAC behaviour-policy training, export to bundled safetensors, and D4RL-style dataset making."""
 
 import json
+import sys
+from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
 
-from dmc.benchmark import policies
-from dmc.benchmark.make import make_dataset
-from dmc.benchmark.policies import export_policies, load_policy, pick_checkpoints
-from dmc.benchmark.sac import SACConfig, train_sac
+from dmc.behavior import policies
+from dmc.behavior.make import make_dataset
+from dmc.behavior.policies import export_policies, load_policy, pick_checkpoints
+from dmc.behavior.sac import SACConfig, train_sac
 from dmc.errors import DmcError
 
 TINY = SACConfig(hidden=32, batch=64, warmup=300, chunk=200, total_steps=1200, eval_every=400, eval_episodes=2)
@@ -104,7 +106,7 @@ def test_same_seed_same_bytes(weights, tmp_path):
 
 def test_default_path_names_the_resolved_amount(tmp_path, monkeypatch):
     """The CLI (which resolves the D4RL size) and the pipeline (which passes None) share a cache file."""
-    from dmc.benchmark.make import default_path
+    from dmc.behavior.make import default_path
 
     monkeypatch.setenv("DMC_HOME", str(tmp_path))
     assert default_path("hopper-source", "medium", 0, None, None).name == "hopper-source-medium-n1000000-s0-v3.hdf5"
@@ -116,7 +118,7 @@ def test_default_path_names_the_resolved_amount(tmp_path, monkeypatch):
 
 
 def test_every_bundled_card_matches_its_weights():
-    from dmc.benchmark.policies import WEIGHTS, read_card
+    from dmc.behavior.policies import WEIGHTS, read_card
     from dmc.domains import get_domain
 
     domains = sorted(p.name for p in WEIGHTS.iterdir() if (p / "card.json").exists())
@@ -134,7 +136,8 @@ def test_every_bundled_card_matches_its_weights():
 def test_a_kept_run_restores_on_a_machine_that_lost_the_run_folder(sac_run, tmp_path):
     """The committed part (curve, snapshots, weights without optimiser or buffer) is enough to go on:
     the restored actor is the kept one, SAC refills its buffer before updating, and export works."""
-    from dmc.benchmark.sac import keep_run, restore_run
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    from train_policy import keep_run, restore_run  # the git-archiving of a policy run lives with its script
 
     keep = tmp_path / "keep"
     assert keep_run(sac_run, keep, every=800, dense_until=400) == 1200
@@ -170,7 +173,7 @@ def test_repick_medium_takes_d4rls_level_among_kept_checkpoints_and_bumps_the_re
     and a revision > 1 renames the cache file of every dataset rolled out with those policies."""
     from safetensors.numpy import load_file, save_file
 
-    from dmc.benchmark.policies import repick_medium
+    from dmc.behavior.policies import repick_medium
 
     rows = {"replay_00": (1000, 300.0), "replay_01": (2000, 2900.0), "replay_02": (3000, 1300.0),
             "medium": (3000, 1300.0), "expert": (4000, 3300.0)}
@@ -192,8 +195,8 @@ def test_repick_medium_takes_d4rls_level_among_kept_checkpoints_and_bumps_the_re
 
 
 def test_a_repicked_domain_gets_new_cache_names_and_the_others_keep_theirs(tmp_path, monkeypatch):
-    from dmc.benchmark.make import default_path
-    from dmc.benchmark.policies import policy_revision
+    from dmc.behavior.make import default_path
+    from dmc.behavior.policies import policy_revision
 
     monkeypatch.setenv("DMC_HOME", str(tmp_path))
     assert policy_revision("walker2d-source") >= 2 and policy_revision("hopper-source") == 1
@@ -207,8 +210,8 @@ def test_a_medium_replay_sequence_stops_at_the_medium_and_a_trimmed_one_gets_its
     """D4RL's medium-replay is the buffer of a run trained up to the medium level: no bundled replay
     checkpoint after the medium's step is rolled out (walker2d's re-picked medium, 320k, comes before
     replay_09 at 360k). Trimming the sequence renames walker2d's medium-replay cache files only."""
-    from dmc.benchmark.make import default_path, policies_needed
-    from dmc.benchmark.policies import read_card, replay_sequence
+    from dmc.behavior.make import default_path, policies_needed
+    from dmc.behavior.policies import read_card, replay_sequence
 
     for domain in ("hopper-source", "walker2d-source", "halfcheetah-source", "ant-source"):
         card = read_card(domain)["checkpoints"]

@@ -1,5 +1,5 @@
 """Behaviour policies and D4RL-style dataset generation."""
 
-from dmc.benchmark.rollout import random_policy, rollout
+from dmc.behavior.rollout import random_policy, rollout
 
 __all__ = ["random_policy", "rollout"]
