@@ -172,3 +172,31 @@ def test_the_grid_runs_seed_major_so_no_worker_waits_on_a_shared_stage(tmp_path)
                      seeds=[0, 1], out=str(tmp_path / "s"))
     order = [(j.seed, j.task, j.algo) for j in plan(spec)]
     assert order == sorted(order, key=lambda x: x[0]) and [o[0] for o in order] == [0, 0, 0, 0, 1, 1, 1, 1]
+
+
+def test_a_second_sweep_on_the_same_folder_is_refused_and_the_first_keeps_its_log(tmp_path, capsys):
+    """Two sweeps on one --out used to log a finished run as failed, or twice: the folder is locked."""
+    import subprocess
+    import time
+
+    spec = make_spec(tasks=["t"], algos=["ok"], seeds=[0], out=str(tmp_path), profile="demo")
+    run_sweep(spec, quiet=True, runner=FAKE)
+    before = (tmp_path / "results.jsonl").read_text()
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from dmc.paths import folder_lock\n"
+                               "with folder_lock(sys.argv[1]):\n    print('held', flush=True); time.sleep(60)",
+                               str(tmp_path)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(DmcError, match=rf"--out {tmp_path}: another dmc sweep is running on this folder "
+                                           rf"\(pid {holder.pid}\)"):
+            run_sweep(spec, quiet=True, runner=FAKE)
+        assert main(["sweep", "--tasks", "hopper-gravity-m-m", "--algos", "iql", "--seeds", "0", "--profile",
+                     "demo", "--out", str(tmp_path), "--quiet"]) == 2
+        assert "another dmc sweep is running" in capsys.readouterr().err
+    finally:
+        holder.kill()
+        holder.wait()
+    assert (tmp_path / "results.jsonl").read_text() == before
+    t0 = time.time()
+    assert run_sweep(spec, quiet=True, runner=FAKE)["skipped"] == 1  # the kernel dropped the dead holder's lock
+    assert time.time() - t0 < 30

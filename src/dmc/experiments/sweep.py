@@ -12,6 +12,7 @@ interpreter (or is killed for memory) cannot take the others down, and each proc
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import multiprocessing as mp
@@ -26,7 +27,7 @@ from typing import Callable
 
 from dmc.errors import DmcError
 from dmc.names import check_name
-from dmc.paths import NotReadable, read_bounded, write_text_atomic
+from dmc.paths import FolderBusy, NotReadable, folder_lock, read_bounded, write_text_atomic
 
 BACKENDS = ("local", "ray")
 FOLDER_KEYS = ("out", "publish")  # a sweep file's folders: relative, inside the current folder
@@ -463,13 +464,24 @@ def run_sweep(spec: SweepSpec, quiet: bool = False, runner: Callable | None = No
     ``runner``: run instead of ``pipeline.run`` for every job (see ``plan``); Python only.
 
     Summary: ``total``, ``skipped`` (finished before), ``finished``, ``failed`` (list of
-    {name, error, attempts}), ``results`` (the JSONL path), ``seconds``.
+    {name, error, attempts}), ``results`` (the JSONL path), ``seconds``. Refused while another
+    sweep holds the same ``out``.
     """
-    from tqdm import tqdm
-
     jobs = plan(spec, runner)
     out = Path(spec.out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
+    with contextlib.ExitStack() as held:  # two sweeps on one folder would log a run twice, or as failed
+        try:
+            held.enter_context(folder_lock(out, wait=False))
+        except FolderBusy as e:
+            raise DmcError(f"--out {out}: another dmc sweep is running on this folder ({e.holder}); wait for "
+                           "it to finish or give another --out") from None
+        return _run_locked(spec, jobs, out, quiet)
+
+
+def _run_locked(spec: SweepSpec, jobs: list[Job], out: Path, quiet: bool) -> dict:
+    from tqdm import tqdm
+
     write_text_atomic(out / "sweep.json", json.dumps(dataclasses.asdict(spec), indent=2))
     results = out / "results.jsonl"
     logged = _logged_names(results)
