@@ -200,3 +200,31 @@ def test_a_second_sweep_on_the_same_folder_is_refused_and_the_first_keeps_its_lo
     t0 = time.time()
     assert run_sweep(spec, quiet=True, runner=FAKE)["skipped"] == 1  # the kernel dropped the dead holder's lock
     assert time.time() - t0 < 30
+
+
+def test_a_published_record_counts_as_done_on_a_machine_without_the_run_folders(tmp_path):
+    """A campaign resumes from its committed records: a job whose record is in publish/<profile>/ is
+    skipped (and logged), the plan costs it nothing, and a record of another job under its name is refused."""
+    from dmc.experiments.costplan import predict
+    from dmc.experiments.profiles import get_run_profile
+    from dmc.experiments.sweep import plan
+
+    publish = tmp_path / "published"
+    spec = make_spec(tasks=["t"], algos=["ok"], seeds=[0, 1], out=str(tmp_path / "sweep"), profile="demo",
+                     publish=str(publish))
+    jobs = plan(spec, FAKE)
+    (publish / "demo").mkdir(parents=True)
+    rec = {"task": "t", "algo": "ok", "seed": 0, "profile": "demo", "normalized_score": {"last": 1.0, "best": 2.0}}
+    (publish / "demo" / f"{jobs[0].name}.json").write_text(json.dumps(rec))
+    costs = predict(jobs, get_run_profile("demo"), [])
+    assert [r["done"] for r in costs["jobs"]] == [True, False]
+    summary = run_sweep(spec, quiet=True, runner=FAKE)
+    assert summary["skipped"] == 1 and summary["finished"] == 1
+    assert not (tmp_path / "sweep" / "runs" / jobs[0].name).exists()  # never run here
+    logged = {r["run"]: r for r in lines(tmp_path / "sweep")}
+    assert logged[jobs[0].name]["normalized_score"] == rec["normalized_score"]
+    (publish / "demo" / f"{jobs[1].name}.json").write_text(json.dumps({**rec, "seed": 7}))
+    spec2 = make_spec(tasks=["t"], algos=["ok"], seeds=[1], out=str(tmp_path / "other"), profile="demo",
+                      publish=str(publish))
+    with pytest.raises(DmcError, match=r"is not this job's"):
+        run_sweep(spec2, quiet=True, runner=FAKE)

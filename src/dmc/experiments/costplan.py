@@ -7,7 +7,7 @@ without diffusion, with or without the source), then to the same algorithm on an
 record of that step count. Shared work is counted once: the source dataset of a robot once per
 grid (the largest ``datasets`` time seen for that robot: a made source, not a cached one), and under
 ``stages_per="task"`` the cached stages (scores, diffusion, prior) once per (task, algorithm), by
-its first seed. Jobs whose ``result.json`` exists are done and cost nothing.
+its first seed. Jobs whose ``result.json`` or published record exists are done and cost nothing.
 """
 
 from __future__ import annotations
@@ -93,7 +93,7 @@ def predict(jobs, profile, paths) -> dict:
     per_task: dict[str, float] = {j.task: 0.0 for j in jobs}  # the grid's task order
     rows, paid_stages, paid_robots = [], set(), set()
     for job in sorted(jobs, key=lambda j: j.seed):  # a task's first seed pays its stages
-        done = (job.folder / "result.json").exists()
+        done = (job.folder / "result.json").exists() or job.published_record() is not None
         med, basis = model.stages(job.task, job.algo, profile.iql_steps)
         seconds = 0.0
         if not done:

@@ -69,15 +69,39 @@ class Job:
     target_dir: str | None = None
 
     @property
-    def name(self) -> str:  # the pipeline's default name, with the profile renamed by its overrides
+    def profile_name(self) -> str:  # the profile renamed by its overrides (cpu+3d18ce)
         from dmc.experiments.profiles import get_run_profile, parse_run_overrides
 
-        profile = get_run_profile(self.profile, **parse_run_overrides(list(self.overrides), self.profile)).name
-        return f"{self.task}-{self.algo}-{profile}-s{self.seed}"
+        return get_run_profile(self.profile, **parse_run_overrides(list(self.overrides), self.profile)).name
+
+    @property
+    def name(self) -> str:  # the pipeline's default name
+        return f"{self.task}-{self.algo}-{self.profile_name}-s{self.seed}"
 
     @property
     def folder(self) -> Path:
         return Path(self.runs_dir) / self.name
+
+    def published_record(self) -> dict | None:
+        """This job's record in ``publish/<profile>/<name>.json``, if one was published before (by this
+        sweep on another machine, or by ``dmc run --publish``): the committed records are what a
+        campaign resumes from, as its run folders are not committed. Only for jobs on the task's own
+        datasets (given files would need their hashes compared), and only a record of this very job."""
+        if self.publish is None or self.source is not None or self.target is not None:
+            return None
+        path = Path(self.publish) / self.profile_name / f"{self.name}.json"
+        if not path.is_file():
+            return None
+        try:
+            rec = json.loads(read_bounded(path))
+        except (NotReadable, ValueError) as e:
+            raise DmcError(f"{path}: a published record this sweep would skip on is not readable JSON ({e}); "
+                           "move it away to rerun the job") from None
+        mine = {"task": self.task, "algo": self.algo, "seed": self.seed, "profile": self.profile_name}
+        if not isinstance(rec, dict) or any(rec.get(k) != v for k, v in mine.items()):
+            raise DmcError(f"{path}: a published record under this job's name is not this job's (expected "
+                           f"{mine}); move it away to rerun the job")
+        return rec
 
 
 def _as_tuple(value, key: str, source: str, kind=str) -> tuple:
@@ -488,10 +512,11 @@ def _run_locked(spec: SweepSpec, jobs: list[Job], out: Path, quiet: bool) -> dic
     todo, skipped = [], 0
     for job in jobs:
         res = job.folder / "result.json"
-        if res.exists():
+        published = None if res.exists() else job.published_record()
+        if res.exists() or published is not None:
             skipped += 1
-            if job.name not in logged:  # finished, but killed before its line was appended
-                _append(results, {**json.loads(res.read_text()), "run": job.name})
+            if job.name not in logged:  # finished (here or where it was published), not yet logged here
+                _append(results, {**(published or json.loads(res.read_text())), "run": job.name})
         else:
             todo.append(job)
     failed: list[dict] = []
