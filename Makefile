@@ -23,9 +23,11 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest tests
 
-# RESULTS.md and results/report/ from the committed result records (results/), no training.
+# RESULTS.md (the benchmark's records), docs/results-archive.md (older profiles) and results/report/ from the
+# committed result records (results/), no training.
 results: $(STAMP)
-	$(BIN)/dmc report results --out results/report --intro docs/results-intro.md --markdown RESULTS.md --quiet
+	$(BIN)/dmc report results --out results/report --markdown RESULTS.md --archive docs/results-archive.md \
+		--findings docs/findings.md --protocol docs/protocol.md --quiet
 
 bench: $(STAMP)
 	$(BIN)/pip install -q -e '.[bench]'

@@ -284,14 +284,16 @@ def test_budgets_are_stated_and_disagreements_flagged(tmp_path):
     (tmp_path / "in" / "a.json").write_text(json.dumps(a))
     (tmp_path / "in" / "b.json").write_text(json.dumps(b))
     (tmp_path / "intro.md").write_text("Commands: `dmc sweep ...`")
-    written = write_report([tmp_path / "in"], tmp_path / "out", intro=tmp_path / "intro.md",
-                           markdown=tmp_path / "RESULTS.md")
+    written = write_report([tmp_path / "in"], tmp_path / "out", intro=tmp_path / "intro.md")
     md = Path(written["md"]).read_text()
-    top = (tmp_path / "RESULTS.md").read_text()  # the same page, its links relative to where it lies
-    assert "](out/figures/" in top and "](figures/" in md
-    assert top.replace("](out/figures/", "](figures/") == md
     assert "iql_steps (differs: 30000 / 60000)" in md and "eval_every 10000" in md
     assert md.index("Commands: `dmc sweep ...`") < md.index("## Profile cpu")
+    page = write_report([tmp_path / "in"], tmp_path / "out", intro=tmp_path / "intro.md",
+                        markdown=tmp_path / "RESULTS.md")
+    assert page["md"] == page["markdown"] == str(tmp_path / "RESULTS.md")  # the page, and no results.md beside it
+    top = (tmp_path / "RESULTS.md").read_text()
+    assert "](out/figures/" in top and "differs: 30000 / 60000 learner steps" in top
+    assert top.index("Commands: `dmc sweep ...`") < top.index("## Per task: cpu-v2@native")
     with pytest.raises(DmcError, match="nope.md"):
         write_report([tmp_path / "in"], tmp_path / "out", intro=tmp_path / "nope.md")
 

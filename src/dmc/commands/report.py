@@ -12,9 +12,15 @@ def register(sub) -> None:
     p.add_argument("paths", nargs="+", metavar="PATH",
                    help="a folder (searched recursively for result.json, *.jsonl, *.json), a .jsonl or a .json file")
     p.add_argument("--out", default="report", help="folder for the report (default report/)")
-    p.add_argument("--intro", metavar="FILE", help="Markdown placed after results.md's header")
-    p.add_argument("--markdown", metavar="FILE", help="also write results.md to FILE (e.g. RESULTS.md), links "
-                   "relative to it")
+    p.add_argument("--intro", metavar="FILE", help="Markdown placed after the Markdown page's header")
+    p.add_argument("--markdown", metavar="FILE", help="write the results page to FILE (e.g. RESULTS.md) instead of "
+                   "results.md: what was run, per-task tables, aggregates, learning curves; links relative to it")
+    p.add_argument("--archive", metavar="FILE", help="write the runs of older or changed profiles (-v2, @native, "
+                   "+field=value) to FILE, every table, and leave them out of the rest")
+    p.add_argument("--findings", metavar="FILE", help="Markdown of '## ' questions, listed and linked at the end of "
+                   "the --markdown page")
+    p.add_argument("--protocol", metavar="FILE", help="the protocol the runs follow, named with its last commit on "
+                   "the --markdown page")
     add_force(p)
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--json", action="store_true")
@@ -24,14 +30,15 @@ def register(sub) -> None:
 def report_cmd(args) -> int:
     from dmc.experiments.report import write_report
 
-    written = write_report(args.paths, args.out, quiet=args.quiet or args.json, intro=args.intro, markdown=args.markdown,
-                           force=args.force)
+    written = write_report(args.paths, args.out, quiet=args.quiet or args.json, intro=args.intro,
+                           markdown=args.markdown, force=args.force, archive=args.archive, findings=args.findings,
+                           protocol=args.protocol)
     for s in written["skipped"]:  # never dropped silently, and on stderr even with --json or --quiet
         print(f"skipped {s['from']}: {s['reason']}", file=sys.stderr)
     if args.json:
         print_json(written)
         return 0
-    for key in ("csv", "aggregate_csv", "md", "tex", "html", "markdown"):
+    for key in ("csv", "aggregate_csv", "md", "tex", "html", "archive"):
         if key in written:
             print(written[key])
     for path in written["figures"]:

@@ -15,14 +15,16 @@ performance profiles, per profile × shift and over all shifts (aggregate.csv, r
 from __future__ import annotations
 
 import csv
+import hashlib
 import html
 import io
 import json
 import math
 import os
 import re
+import subprocess
 from functools import lru_cache
-from itertools import groupby
+from itertools import combinations, groupby, product
 from pathlib import Path
 
 import numpy as np
@@ -44,10 +46,14 @@ SOURCE_ORDER = ("m", "me", "mr", "r", "e")  # the paper's row order; r and e are
 TARGET_ORDER = ("m", "me", "e", "r", "mr")
 SHIFT_ORDER = ("gravity", "kinematic")
 VARIANTS = ("last", "best")
+# the aggregates' scores: the final policy over many episodes (the protocol's primary metric), the record's
+# last and best evaluation, and the mean of its last five evaluations (where a record has them)
+AGG_VARIANTS = ("final", "last", "best", "last5")
+P_REFS = (("dmc", "p_dmc_gt"), ("dmc-robust", "p_robust_gt"))  # P(ref > X) is reported for these refs
 ESTIMATOR_KEYS = {"estimator", "spearman", "auroc", "domain"}
 CSV_FIELDS = ["profile", "task", "shift", "algo", "n_seeds", "seeds", "last_mean", "last_std", "best_mean", "best_std"]
 AGGREGATE_FIELDS = ["profile", "scope", "variant", "algo", "n_tasks", "n_runs", "iqm", "iqm_lo", "iqm_hi", "mean",
-                    "mean_lo", "mean_hi", "p_dmc_gt", "p_dmc_gt_lo", "p_dmc_gt_hi"]
+                    "mean_lo", "mean_hi", *(f"{key}{end}" for _, key in P_REFS for end in ("", "_lo", "_hi"))]
 ABBREVIATIONS = "Half=Halfcheetah, Hopp=Hopper, m=medium, me=medium-expert, mr=medium-replay, e=expert"
 
 
@@ -146,6 +152,57 @@ def _curve_problem(curve) -> str | None:
             if (p := _number_problem(row[k], f"curve[{i}].{k}")) is not None:
                 return p
     return None
+
+
+def _final_problem(fe) -> str | None:
+    """Why a record's ``final_evaluation`` cannot be read (None: it can, or there is none)."""
+    if fe is None:
+        return None
+    if not isinstance(fe, dict):
+        return "final_evaluation is not an object"
+    if (p := _number_problem(fe.get("episodes"), "final_evaluation.episodes")) is not None:
+        return p
+    for which in ("final", "best"):
+        e = fe.get(which)
+        if e is not None and not isinstance(e, dict):
+            return f"final_evaluation.{which} is not an object"
+        for k in ("normalized", "se", "length_mean") if e is not None else ():
+            if (p := _number_problem(e.get(k), f"final_evaluation.{which}.{k}")) is not None:
+                return p
+    return None
+
+
+_TAG = re.compile(r"\+([0-9a-f]{6})(?=@|$)")
+
+
+def _setting(key: str, value) -> str:
+    """One change as ``--set`` spells it: ``beta=0``, ``learner.beta=0`` (an overrides dict)."""
+    if isinstance(value, dict):
+        return "+".join(_setting(f"{key.split('_')[0]}.{k}", v) for k, v in sorted(value.items()))
+    text = f"{value:g}" if isinstance(value, float) else value if isinstance(value, str) else json.dumps(value)
+    return f"{key}={text}"
+
+
+@lru_cache(maxsize=None)
+def _spelled(tag: str, budgets_json: str) -> str | None:
+    """The one or two budget fields whose change ``dmc.experiments.profiles.get_run_profile`` hashed into
+    ``tag``, spelled out (``learner.beta=0``); None where none do or the spelling is not a name."""
+    items = [(k, v) for k, v in sorted(json.loads(budgets_json).items()) if v != {}]
+    for n in (1, 2):
+        for combo in combinations(items, n):
+            if hashlib.sha256(json.dumps(dict(combo), sort_keys=True, default=list).encode()).hexdigest()[:6] == tag:
+                text = "+".join(_setting(k, v) for k, v in combo)
+                return text if name_problem(text) is None else None
+    return None
+
+
+def _changes_label(rec: dict) -> dict:
+    """A profile named by a hash of its changes (``cpu+7380db``) gets them spelled out instead
+    (``cpu+learner.beta=0``), found in its budgets: a name that says what differs from the base profile."""
+    profile, budgets = rec.get("profile"), rec.get("budgets")
+    m = _TAG.search(profile) if isinstance(profile, str) and isinstance(budgets, dict) else None
+    spelled = m and _spelled(m.group(1), json.dumps(budgets, sort_keys=True, default=str))
+    return {**rec, "profile": f"{profile[:m.start()]}+{spelled}{profile[m.end():]}"} if spelled else rec
 
 
 def _physics_label(rec: dict) -> dict:
@@ -310,7 +367,10 @@ def load_records(paths) -> tuple[list[dict], list[dict], list[dict], list[dict]]
                 if (problem := _curve_problem(obj.get("curve"))) is not None:
                     skip(where, f"{problem}: left out of the learning curves (its scores are counted)")
                     obj = {k: v for k, v in obj.items() if k != "curve"}
-                obj = _defaults_label(_physics_label(obj))
+                if (problem := _final_problem(obj.get("final_evaluation"))) is not None:
+                    skip(where, f"{problem}: its many-episode scores are left out (its other scores are counted)")
+                    obj = {k: v for k, v in obj.items() if k != "final_evaluation"}
+                obj = _defaults_label(_physics_label(_changes_label(obj)))
                 earlier = runs.get(_key(obj))
                 if earlier is not None and _inputs(earlier) != _inputs(obj):
                     # the same run's name, made from other data: not the same run, so never silently one row
@@ -437,14 +497,28 @@ def _separated(rows: list[dict], stat: str) -> str | None:
     return first["algo"] if first[stat] > second[stat] and first[f"{stat}_lo"] > second[f"{stat}_hi"] else None
 
 
+def score(rec: dict, variant: str) -> float | None:
+    """A run's score under ``variant`` (``AGG_VARIANTS``): its record's last or best evaluation, its final
+    policy over many episodes, or the mean of its last five evaluations; None where the record has none."""
+    if variant in VARIANTS:
+        return float(rec["normalized_score"][variant])
+    if variant == "final":
+        e = (rec.get("final_evaluation") or {}).get("final")
+        return None if e is None else float(e["normalized"])
+    curve = rec.get("curve") or []
+    return float(np.mean([r["normalized"] for r in curve[-5:]])) if len(curve) >= 5 else None
+
+
 def aggregates(runs: list[dict], reps: int = agg.DEFAULT_REPS, seed: int = 0) -> list[dict]:
     """rliable-style aggregates (``dmc.experiments.aggregate``), one per (profile, scope, variant); scope is
-    each shift and "overall" (all of the profile's tasks).
+    each shift and "overall" (all of the profile's tasks), variant each of ``AGG_VARIANTS`` that some of the
+    runs have (see ``score``).
 
     An aggregate covers the tasks where every compared algorithm has a record (the rule of the tables'
     totals), each run (seed) one sample; an algorithm that would leave no such task is left out (see
     ``_compared``) and named in ``"dropped"``. Every row has n_tasks, n_runs, the IQM and the mean with
-    their 95% CIs and, when "dmc" is compared, P(dmc > algo) with its CI (None on dmc's own row);
+    their 95% CIs and, when "dmc" ("dmc-robust") is compared, P(dmc > algo) as "p_dmc_gt" (P(dmc-robust > algo)
+    as "p_robust_gt") with its CI (None on its own row);
     ``"bold"`` names the algorithm whose IQM (mean) CI lies above the next-best one's (see ``_separated``),
     or None; ``"min_runs"`` is an algorithm's fewest runs on one task; ``"taus"``
     and each row's ``"profile"`` (fraction of runs > τ, lo, hi) are the performance profile. Every
@@ -458,10 +532,11 @@ def aggregates(runs: list[dict], reps: int = agg.DEFAULT_REPS, seed: int = 0) ->
         groups.setdefault((profile, "overall"), []).append(r)
     order = sorted(groups, key=lambda k: (k[0], k[1] == "overall", _shift_key(k[1])))
     out = []
-    for profile, scope in order:
-        by: dict[tuple, list[dict]] = {}
+    for (profile, scope), v in product(order, AGG_VARIANTS):
+        by: dict[tuple, list[float]] = {}
         for r in sorted(groups[profile, scope], key=lambda r: _seed_key(r["seed"])):
-            by.setdefault((r["task"], r["algo"]), []).append(r)
+            if (x := score(r, v)) is not None:
+                by.setdefault((r["task"], r["algo"]), []).append(x)
         tasks = sorted({t for t, _ in by}, key=lambda t: (_shift_key(_task_info(t)["shift"]), _task_info(t)["order"]))
         tasks_of: dict[str, set] = {}
         for t, a in by:
@@ -470,25 +545,24 @@ def aggregates(runs: list[dict], reps: int = agg.DEFAULT_REPS, seed: int = 0) ->
         complete = [t for t in tasks if all((t, a) in by for a in algos)]
         if not complete:
             continue
-        for v in VARIANTS:
-            scores = {a: [np.array([float(r["normalized_score"][v]) for r in by[t, a]]) for t in complete]
-                      for a in algos}
-            taus = agg.tau_grid([x for s in scores.values() for x in s])
-            rows = []
-            for a in algos:
-                est = agg.interval_estimates(scores[a], reps=reps, seed=seed)
-                row = {"algo": a, "n_tasks": len(complete), "n_runs": sum(len(x) for x in scores[a]),
-                       "min_runs": min(len(x) for x in scores[a])}
-                for stat in ("iqm", "mean"):
-                    row[stat], row[f"{stat}_lo"], row[f"{stat}_hi"] = est[stat]
-                row["p_dmc_gt"] = (agg.probability_of_improvement_ci(scores["dmc"], scores[a], reps=reps, seed=seed)
-                                   if "dmc" in algos and a != "dmc" else None)
-                row["profile"] = agg.performance_profile(scores[a], taus, reps=reps, seed=seed)
-                rows.append(row)
-            out.append({"profile": profile, "scope": scope, "variant": v, "algos": algos, "dropped": dropped,
-                        "tasks": complete, "left_out_tasks": [t for t in tasks if t not in complete],
-                        "rows": rows, "taus": taus, "reps": reps, "seed": seed,
-                        "bold": {stat: _separated(rows, stat) for stat in ("iqm", "mean")}})
+        scores = {a: [np.array(by[t, a]) for t in complete] for a in algos}
+        taus = agg.tau_grid([x for s in scores.values() for x in s])
+        rows = []
+        for a in algos:
+            est = agg.interval_estimates(scores[a], reps=reps, seed=seed)
+            row = {"algo": a, "n_tasks": len(complete), "n_runs": sum(len(x) for x in scores[a]),
+                   "min_runs": min(len(x) for x in scores[a])}
+            for stat in ("iqm", "mean"):
+                row[stat], row[f"{stat}_lo"], row[f"{stat}_hi"] = est[stat]
+            for ref, key in P_REFS:
+                row[key] = (agg.probability_of_improvement_ci(scores[ref], scores[a], reps=reps, seed=seed)
+                            if ref in algos and a != ref else None)
+            row["profile"] = agg.performance_profile(scores[a], taus, reps=reps, seed=seed)
+            rows.append(row)
+        out.append({"profile": profile, "scope": scope, "variant": v, "algos": algos, "dropped": dropped,
+                    "tasks": complete, "left_out_tasks": [t for t in tasks if t not in complete],
+                    "rows": rows, "taus": taus, "reps": reps, "seed": seed,
+                    "bold": {stat: _separated(rows, stat) for stat in ("iqm", "mean")}})
     return out
 
 
@@ -498,10 +572,9 @@ def _aggregate_csv(aggs: list[dict]) -> str:
     writer.writeheader()
     for g in aggs:
         for r in g["rows"]:
-            p = r["p_dmc_gt"] or ("", "", "")
+            ps = {f"{key}{end}": x for _, key in P_REFS for end, x in zip(("", "_lo", "_hi"), r[key] or ("",) * 3)}
             writer.writerow({"profile": g["profile"], "scope": g["scope"], "variant": g["variant"],
-                             **{k: r[k] for k in AGGREGATE_FIELDS[3:12]},
-                             "p_dmc_gt": p[0], "p_dmc_gt_lo": p[1], "p_dmc_gt_hi": p[2]})
+                             **{k: r[k] for k in AGGREGATE_FIELDS[3:12]}, **ps})
     return buf.getvalue()
 
 
@@ -616,7 +689,9 @@ def _aggregate_note(aggs: list[dict]) -> str:
     return ("In the style of rliable (Agarwal et al. 2021): each table aggregates one profile's runs over the tasks "
             "where every algorithm shown has a record (the rule of the Total Score), one sample per run (seed). "
             "IQM: the interquartile mean, the mean of the middle 50% of all runs × tasks; mean: the mean over tasks "
-            "of the per-task means; where the tasks' seed counts differ, every task weighs the same. P(DmC > X): per "
+            "of the per-task means; where the tasks' seed counts differ, every task weighs the same. Scores: the final "
+            "policy over many episodes where the records have it, the last and the best of the evaluations during "
+            "training, the mean of the last five. P(DmC > X) (and P(dmc-robust > X)): per "
             "task, the probability that a DmC run scores above an X run (ties count ½), averaged over the tasks. "
             f"Intervals: 95% percentile intervals of {reps} stratified bootstrap resamples (every task's runs redrawn "
             f"with replacement from that task's runs only; seed {seed}). The best IQM, and separately the best mean, "
@@ -625,9 +700,13 @@ def _aggregate_note(aggs: list[dict]) -> str:
             "single run on some task: one run has no spread to resample, so its interval shrinks to a point.")
 
 
+AGG_LABELS = {"final": "final policy over many episodes", "last": "last evaluation", "best": "best evaluation",
+              "last5": "mean of the last five evaluations"}
+
+
 def _agg_title(g: dict) -> str:
     scope = "overall (all shifts)" if g["scope"] == "overall" else f"{g['scope']} shift"
-    return f"Aggregate: profile {g['profile']}, {scope}, {g['variant']} evaluation"
+    return f"Aggregate: profile {g['profile']}, {scope}, {AGG_LABELS[g['variant']]}"
 
 
 def _agg_caption(g: dict) -> str:
@@ -645,19 +724,18 @@ def _agg_caption(g: dict) -> str:
 
 
 def _agg_grid(g: dict, bold, esc) -> tuple[list[str], list[list[str]]]:
-    """Header and rows of an aggregate table: algorithm, runs, IQM [CI], mean [CI] (and P(DmC > algorithm) [CI])."""
-    poi = "dmc" in g["algos"] and len(g["algos"]) > 1
+    """Header and rows of an aggregate table: algorithm, runs, IQM [CI], mean [CI] (and P(DmC > algorithm) [CI],
+    P(dmc-robust > algorithm) [CI])."""
+    refs = [(ref, key) for ref, key in P_REFS if ref in g["algos"] and len(g["algos"]) > 1]
     header = [esc(h) for h in ["Algorithm", "Runs", "IQM [95% CI]", "Mean [95% CI]"]
-              + (["P(DmC > algorithm) [95% CI]"] if poi else [])]
+              + [f"P({DISPLAY.get(ref, ref)} > algorithm) [95% CI]" for ref, _ in refs]]
     body = []
     for r in g["rows"]:
         cells = [esc(DISPLAY.get(r["algo"], r["algo"])), str(r["n_runs"])]
         for stat in ("iqm", "mean"):
             text = f"{r[stat]:.1f} [{r[f'{stat}_lo']:.1f}, {r[f'{stat}_hi']:.1f}]"
             cells.append(bold(text) if g["bold"][stat] == r["algo"] else text)
-        if poi:
-            p = r["p_dmc_gt"]
-            cells.append("–" if p is None else f"{p[0]:.2f} [{p[1]:.2f}, {p[2]:.2f}]")
+        cells += ["–" if r[key] is None else "{:.2f} [{:.2f}, {:.2f}]".format(*r[key]) for _, key in refs]
         body.append(cells)
     return header, body
 
@@ -701,10 +779,25 @@ def _budget_lines(b: dict) -> list[str]:
     return lines + [""]
 
 
+def _problem_lines(failed, skipped) -> list[str]:
+    """The failed runs and the skipped records, listed: what a report did not count is never dropped silently."""
+    lines = []
+    if failed:
+        lines += [f"## Failed runs ({len(failed)})", ""]
+        lines += _md_rows(["Task", "Algo", "Profile", "Seed", "Error", "From"],
+                          [[_md_esc(c) for c in _failed_cells(r)] for r in failed]) + [""]
+    if skipped:
+        lines += [f"## Skipped records ({len(skipped)})", "",
+                  "Read but not counted: each file (and line) and why.", ""]
+        lines += _md_rows(["From", "Reason"], [[_md_esc(s["from"]), _md_esc(s["reason"])] for s in skipped]) + [""]
+    return lines
+
+
 def _markdown(tables, estimators, failed, runs, paths, figures, comparison=(), intro: str = "", skipped=(),
-              aggs=()) -> str:
+              aggs=(), title: str = "# dmc report") -> str:
+    """Every table of every profile: results.md, and the archive of older profiles (``write_report``)."""
     profiles = sorted({r.get("profile", "unknown") for r in runs})
-    lines = ["# dmc report", "",
+    lines = [title, "",
              f"{_n(len(runs), 'run')} ({_n(len({r['task'] for r in runs}), 'task')}, "
              f"{_n(len({r['algo'] for r in runs}), 'algorithm')}, "
              f"profiles: {', '.join(profiles) or 'none'}) read from {', '.join(map(str, paths))}. "
@@ -742,17 +835,253 @@ def _markdown(tables, estimators, failed, runs, paths, figures, comparison=(), i
                   "AUROC at flagging the transitions with the largest oracle gap.", ""]
         lines += _md_rows(["Domain", "Estimator", "Spearman", "AUROC", "Used by", "N source", "N target"],
                           [[_md_esc(c) for c in _estimator_cells(r)] for r in estimators]) + [""]
-    if failed:
-        lines += [f"## Failed runs ({len(failed)})", ""]
-        lines += _md_rows(["Task", "Algo", "Profile", "Seed", "Error", "From"],
-                          [[_md_esc(c) for c in _failed_cells(r)] for r in failed]) + [""]
-    if skipped:
-        lines += [f"## Skipped records ({len(skipped)})", "",
-                  "Read but not counted: each file (and line) and why.", ""]
-        lines += _md_rows(["From", "Reason"], [[_md_esc(s["from"]), _md_esc(s["reason"])] for s in skipped]) + [""]
+    lines += _problem_lines(failed, skipped)
     if figures:
         lines += ["## Figures", "", *(f"- [{cap}]({p})" for _, cap, p in figures), ""]
     return "\n".join(lines)
+
+
+# ---- the results page (--markdown): what was run, per-task tables, aggregates, curves, findings -----------
+
+
+PAGE_ALGOS = ("dmc", "dmc-robust", "iql", "iql-target", "otdf")  # the benchmark's algorithms first (docs/protocol.md)
+PAGE_VARIANTS = ("final", "last", "last5", "best")  # the primary metric first, the paper's last
+PAGE_LABELS = {"final": "final policy, many episodes", "last": "last evaluation", "last5": "mean of the last five",
+               "best": "best evaluation (the paper's metric)"}
+
+
+def _page_key(algo: str) -> tuple:
+    return (PAGE_ALGOS.index(algo), ()) if algo in PAGE_ALGOS else (len(PAGE_ALGOS), _algo_key(algo))
+
+
+def _primary(runs: list[dict]) -> tuple[str, str]:
+    """The page's metric and its name: the final policy over many episodes where any run has it, else the last
+    evaluation."""
+    episodes = sorted({r["final_evaluation"]["episodes"] for r in runs if score(r, "final") is not None})
+    if not episodes:
+        return "last", PAGE_LABELS["last"]
+    return "final", f"final policy over {'/'.join(f'{e:g}' for e in episodes)} episodes"
+
+
+def _cell(recs: list[dict], variant: str) -> tuple | None:
+    """(mean over seeds, its standard error, n, whether the error is one seed's over its episodes) of a cell."""
+    xs = [x for x in (score(r, variant) for r in recs) if x is not None]
+    if not xs:
+        return None
+    if len(xs) > 1:
+        return float(np.mean(xs)), float(np.std(xs, ddof=1) / math.sqrt(len(xs))), len(xs), False
+    one = next(r for r in recs if score(r, variant) is not None)
+    se = one["final_evaluation"]["final"]["se"] if variant == "final" else None
+    return xs[0], se, 1, se is not None
+
+
+def _cell_text(c: tuple | None) -> str:
+    if c is None:
+        return "–"
+    m, se, n, episodes = c
+    return f"{m:.1f}" + ("" if se is None else f" ± {se:.1f}" + ("†" if episodes else "")) + f" ({n})"
+
+
+def _paper_cell(shift: str, task: str, algo: str) -> str:
+    m = paper_tables().get(shift, {}).get("tasks", {}).get(task, {}).get(algo)
+    return "–" if m is None else f"{m[0]:.1f} ± {m[1]:.1f}"
+
+
+def _fmt_steps(n) -> str:
+    return f"{n / 1000:g}k" if isinstance(n, (int, float)) and n >= 1000 else str(n)
+
+
+def _budget_text(fields: dict) -> str:
+    """A profile's budgets in words, from ``budgets``' fields (a value the runs disagree on is said to differ)."""
+    def one(key):
+        v = fields.get(key)
+        return None if v is None else json.loads(v[0]) if len(v) == 1 else "differs: " + " / ".join(v)
+
+    parts = []
+    if (steps := one("iql_steps")) is not None:
+        parts.append(f"{_fmt_steps(steps)} learner steps")
+    if one("eval_every") is not None:
+        parts.append(f"a {one('eval_episodes')}-episode evaluation every {_fmt_steps(one('eval_every'))} steps")
+    if one("final_eval_episodes"):
+        parts.append(f"then the final policy over {one('final_eval_episodes')} episodes")
+    diffusion = one("diffusion_overrides")
+    if isinstance(diffusion, dict) and diffusion:
+        parts.append("the diffusion model " + ", ".join(f"{k} {_fmt_steps(v)}" for k, v in sorted(diffusion.items())))
+    if one("defaults") is not None:
+        parts.append(f"the defaults of {one('defaults')}")
+    return "; ".join(parts) or "budgets not recorded"
+
+
+def _run_minutes(rec: dict) -> float | None:
+    """A run's wall time over all its stages; a resumed run's training counts every process that trained it
+    (``resumed.train_seconds_total``; ``train_seconds_all_sessions`` in records before 2026-12-22)."""
+    stages = rec.get("stage_seconds")
+    if not isinstance(stages, dict):
+        return None
+    seconds = {k: v for k, v in stages.items() if isinstance(v, (int, float))}
+    resumed = rec.get("resumed") if isinstance(rec.get("resumed"), dict) else {}
+    total = resumed.get("train_seconds_total", resumed.get("train_seconds_all_sessions"))
+    if isinstance(total, (int, float)):
+        seconds["train"] = total
+    return sum(seconds.values()) / 60
+
+
+def _git_commit(path) -> str | None:
+    """The short commit that last changed ``path`` (None outside a git checkout)."""
+    try:
+        out = subprocess.run(["git", "log", "-1", "--format=%h", "--", Path(path).name],
+                             cwd=Path(path).resolve().parent, capture_output=True, text=True, timeout=30)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None
+
+
+def _names(items, limit: int = 6) -> str:
+    items = list(items)
+    return ", ".join(items) if len(items) <= limit else f"{', '.join(items[:limit])} and {len(items) - limit} more"
+
+
+def _what_was_run(runs: list[dict], protocol, archive_link: str | None, out_link: str) -> str:
+    """The page's first paragraph: tasks, algorithms, seeds, budgets, physics, the protocol's commit."""
+    if not runs:
+        return "No run records yet: the tables below fill in as records land."
+    tasks = sorted({r["task"] for r in runs},
+                   key=lambda t: (_shift_key(_task_info(t)["shift"]), _task_info(t)["order"]))
+    algos = sorted({r["algo"] for r in runs}, key=_page_key)
+    seeds = sorted({r["seed"] for r in runs}, key=_seed_key)
+    spent = budgets(runs)
+    under = ""
+    if protocol is not None:
+        commit = _git_commit(protocol)
+        under = f" of the benchmark in `{protocol}`" + (f" (commit {commit})" if commit else "")
+    minutes = [m for m in map(_run_minutes, runs) if m is not None]
+    sources: dict[str, set] = {}
+    for r in runs:
+        if _inputs(r)[0] is not None:  # a target-only run reads no source
+            sources.setdefault(r["task"].split("-")[0], set()).add(_inputs(r)[0])
+    several = [f"{robot}: {len(s)} source files" for robot, s in sorted(sources.items()) if len(s) > 1]
+    text = (f"{_n(len(runs), 'run')}{under}: {_n(len(tasks), 'task')} ({_names(tasks)}), "
+            f"{_n(len(algos), 'algorithm')} ({', '.join(DISPLAY.get(a, a) for a in algos)}), "
+            f"seeds {', '.join(map(str, seeds))}; "
+            + "; ".join(f"profile {p}: {_budget_text(spent[p]['fields'])}" for p in sorted(spent))
+            + f"; physics {', '.join(sorted({str(r.get('physics', 'native')) for r in runs}))}"
+            + (f"; {', '.join(several)} (one per robot expected)" if several else "")
+            + (f". A run took {np.median(minutes):.0f} min (median) on one core" if minutes else "")
+            + ". Scores are normalised (100: the expert's return).")
+    if archive_link:
+        text += f" Older profiles' records: [{Path(archive_link).name}]({archive_link})."
+    return text + f" Every table (each metric, the paper's layout) and every figure: `{out_link}`."
+
+
+def _task_table(profile: str, shift: str, group: list[dict], variant: str) -> list[str]:
+    """A task per row, an algorithm per column, the ``variant`` score (mean ± s.e. (n)), the paper's DmC and IQL."""
+    by: dict[tuple, list[dict]] = {}
+    for r in group:
+        by.setdefault((r["task"], r["algo"]), []).append(r)
+    tasks = sorted({t for t, _ in by}, key=lambda t: _task_info(t)["order"])
+    algos = sorted({a for _, a in by}, key=_page_key)
+    rows = []
+    for t in tasks:
+        cells = {a: _cell(by.get((t, a), []), variant) for a in algos}
+        top = max((c[0] for c in cells.values() if c), default=None)
+        rows.append([t, *(f"**{_cell_text(c)}**" if c and c[0] == top else _cell_text(c) for c in cells.values()),
+                     _paper_cell(shift, t, "dmc"), _paper_cell(shift, t, "iql")])
+    header = ["Task", *(DISPLAY.get(a, a) for a in algos), "paper DmC", "paper IQL"]
+    return [f"### {profile}: {shift} shift", ""] + _md_rows(header, rows) + [""]
+
+
+def _wins(group: list[dict], variant: str) -> str | None:
+    """DmC's per-task wins over each other algorithm by the mean, and its total against OTDF's."""
+    means: dict[tuple, float] = {}
+    for (_, task, algo), recs in _groups(group):
+        if (c := _cell(recs, variant)) is not None:
+            means[task, algo] = c[0]
+    if not any(a == "dmc" for _, a in means):
+        return None
+    parts = []
+    for other in sorted({a for _, a in means} - {"dmc"}, key=_page_key):
+        both = [t for t, a in means if a == "dmc" and (t, other) in means]
+        if both:
+            wins = sum(means[t, "dmc"] > means[t, other] for t in both)
+            parts.append(f"above {DISPLAY.get(other, other)} on {wins} of {_n(len(both), 'task')}")
+            if other == "otdf":
+                parts.append(f"total over those {len(both)}: DmC {sum(means[t, 'dmc'] for t in both):.1f}, "
+                             f"OTDF {sum(means[t, 'otdf'] for t in both):.1f}")
+    return f"By the per-task mean (no interval: see the aggregates), DmC is {'; '.join(parts)}." if parts else None
+
+
+def _metrics_table(aggs: list[dict], profile: str) -> list[str]:
+    """Each algorithm's overall IQM under each metric: how much the choice of metric changes the picture."""
+    overall = {g["variant"]: g for g in aggs if g["profile"] == profile and g["scope"] == "overall"}
+    variants = [v for v in PAGE_VARIANTS if v in overall]
+    if len(variants) < 2:
+        return []
+    algos = sorted({r["algo"] for g in overall.values() for r in g["rows"]}, key=_page_key)
+    rows = []
+    for a in algos:
+        cells = []
+        for v in variants:
+            r = next((r for r in overall[v]["rows"] if r["algo"] == a), None)
+            cells.append("–" if r is None else f"{r['iqm']:.1f} [{r['iqm_lo']:.1f}, {r['iqm_hi']:.1f}]")
+        rows.append([DISPLAY.get(a, a), *cells])
+    header = ["Algorithm", *(f"{PAGE_LABELS[v]} ({_n(len(overall[v]['tasks']), 'task')})" for v in variants)]
+    return ([f"### {profile}: IQM [95% CI] over all shifts, by metric", ""] + _md_rows(header, rows)
+            + ["", "Each column covers the tasks where every algorithm has that score. The best evaluation selects "
+                   "the highest of many noisy evaluations, so it is biased upwards.", ""])
+
+
+def _findings_lines(findings, link: str) -> list[str]:
+    """Each ``## `` question of the findings file with the first line of its answer, linked."""
+    text = read_bounded(findings).decode()
+    lines = ["## Findings", "", f"One section per question in [{Path(link).name}]({link}):", ""]
+    for section in text.split("\n## ")[1:]:
+        heading, _, body = section.partition("\n")
+        paragraph = " ".join(body.strip().split("\n\n", 1)[0].split())
+        first = m[1] if (m := re.match(r"(.+?\.)(\s|$)", paragraph)) else paragraph  # its first sentence
+        anchor = re.sub(r"[^a-z0-9 _-]", "", heading.strip().lower()).replace(" ", "-")
+        lines.append(f"- [{heading.strip()}]({link}#{anchor}) {first}")
+    return lines + [""]
+
+
+def _page(runs, failed, skipped, aggs, figures, *, protocol=None, archive_link=None, findings=None,
+          findings_link=None, out_link="", intro: str = "") -> str:
+    """The results page: what was run; per profile and shift a task per row and an algorithm per column (the
+    primary metric, mean ± s.e. over seeds, n); the aggregates with intervals; the learning curves; the findings.
+    ``figures``: (section, caption, path relative to the page)."""
+    lines = ["# dmc report: results", "", _what_was_run(runs, protocol, archive_link, out_link), ""]
+    if intro:
+        lines += [intro.strip(), ""]
+    profiles = sorted({r.get("profile", "unknown") for r in runs})
+    for profile in profiles:
+        group = [r for r in runs if r.get("profile", "unknown") == profile]
+        v, label = _primary(group)
+        lines += [f"## Per task: {profile}, {label}", "",
+                  f"Normalised score of the {label}: mean ± standard error over seeds (n seeds); † one seed, "
+                  "± its standard error over episodes. Bold: the highest mean of the row. Paper: its Tables 1 and 5 "
+                  "(1M steps, 5 seeds, mean ± std of each seed's best evaluation, another metric and budget).", ""]
+        for shift, in_shift in groupby(sorted(group, key=lambda r: _shift_key(_task_info(r["task"])["shift"])),
+                                       key=lambda r: _task_info(r["task"])["shift"]):
+            lines += _task_table(profile, shift, list(in_shift), v)
+        if (wins := _wins(group, v)) is not None:
+            lines += [wins, ""]
+    if aggs:
+        lines += ["## Aggregates", "", _aggregate_note(aggs), ""]
+        for profile in profiles:
+            v, _ = _primary([r for r in runs if r.get("profile", "unknown") == profile])
+            for g in (g for g in aggs if g["profile"] == profile and g["variant"] == v):
+                g = {**g, "rows": sorted(g["rows"], key=lambda r: _page_key(r["algo"]))}
+                header, body = _agg_grid(g, lambda s: f"**{s}**", _md_esc)
+                lines += [f"### {_agg_title(g)}", "", _agg_caption(g), ""] + _md_rows(header, body) + [""]
+            lines += _metrics_table(aggs, profile)
+            lines += [f"![{c}]({p})" for s, c, p in figures if s == ("aggregate", profile) and f"overall-{v}-" in p]
+            lines += [""]
+    curves = [(c, p) for s, c, p in figures if p.endswith("-curves.png")]
+    if curves:
+        lines += ["## Learning curves", "", "Mean over seeds ± std of the normalised score at each evaluation.", ""]
+        lines += [f"![{c}]({p})" for c, p in curves] + [""]
+    if findings is not None:
+        lines += _findings_lines(findings, findings_link)
+    return "\n".join(lines + _problem_lines(failed, skipped))
 
 
 MANY_HEADING = "The final and best policies evaluated again over many episodes"
@@ -950,49 +1279,82 @@ def _is_report_md(path) -> bool:
 REPORT_MD = ("a Markdown report (dmc report's: its first line is '# dmc report')", _is_report_md)
 
 
-def _check_outputs(paths, out: Path, intro, markdown, force: bool) -> None:
+def _check_outputs(paths, out: Path, intro, markdown, force: bool, archive=None, read=()) -> None:
     """Refuse, before anything is read or written, a report whose outputs would replace what it reads (the
-    records, the intro), a file where its folder goes, and a --markdown file that another tool made."""
-    inputs = [("the input", f) for arg in paths for f in _files(Path(arg))] + [("--intro", intro)]
+    records, the intro), a file where its folder goes, and a --markdown or --archive file that another tool made."""
+    inputs = [("the input", f) for arg in paths for f in _files(Path(arg))] + [("--intro", intro), *read]
     if out.exists() and not out.is_dir():
         raise DmcError(f"--out {out}: is a file; expected a folder for the report (results.md, index.html, ...)")
     for name in ("results.csv", "results.md", "results.tex", "index.html", "aggregate.csv"):
         check_output(out / name, inputs)
-    if markdown is not None:
-        check_output(markdown, inputs, "--markdown", force=force, kind=REPORT_MD)
+    for flag, path in (("--markdown", markdown), ("--archive", archive)):
+        if path is not None:
+            check_output(path, inputs, flag, force=force, kind=REPORT_MD)
+
+
+def _read_text(path, flag: str) -> str:
+    if not Path(path).exists():
+        raise DmcError(f"{flag} {path}: no such file")
+    try:
+        return read_bounded(path).decode()
+    except NotReadable as e:
+        raise DmcError(f"{flag} {e}") from None
+    except UnicodeDecodeError:
+        raise DmcError(f"{flag} {path}: not UTF-8 text") from None
+
+
+def is_current(rec: dict) -> bool:
+    """Whether a run was made under a named profile as it is today: no ``--set`` change, today's defaults, the
+    default physics (the labels of ``load_records`` say each of these in the profile's name)."""
+    from dmc.experiments.profiles import PROFILES
+
+    return rec.get("profile") in PROFILES
+
+
+ARCHIVE_NOTE = ("Records made under older defaults or other settings, kept for reference and never mixed into the "
+                "results page's tables. A profile's name says how it differs from the named profile: `-v2` (`-v1`), "
+                "made under the defaults before 2026-12-22 (an older revision); `@native`, made in the installed "
+                "MuJoCo's physics instead of mujoco210; `+field=value`, a `--set` change (`learner.` a learner knob), "
+                "spelled out here where the record's name holds a hash of it.")
+
+
+def _relative(path, to) -> str:
+    return Path(os.path.relpath(Path(path).resolve(), Path(to).resolve().parent)).as_posix()
 
 
 def write_report(paths, out: "str | os.PathLike" = "report", quiet: bool = True,
                  intro: "str | os.PathLike | None" = None, markdown: "str | os.PathLike | None" = None,
-                 reps: int = agg.DEFAULT_REPS, seed: int = 0, force: bool = False) -> dict:
-    """Read records from ``paths`` and write results.csv/.md/.tex, aggregate.csv, the figures (PNG) and
-    index.html under ``out``.
-    ``intro``: a Markdown file placed after results.md's header (the commands, the reading of the results).
-    ``markdown``: also write results.md there (e.g. RESULTS.md), its figure links relative to that file.
+                 reps: int = agg.DEFAULT_REPS, seed: int = 0, force: bool = False,
+                 archive: "str | os.PathLike | None" = None, findings: "str | os.PathLike | None" = None,
+                 protocol: "str | os.PathLike | None" = None) -> dict:
+    """Read records from ``paths`` and write results.csv/.tex, aggregate.csv, the figures (PNG), index.html and
+    results.md (every table) under ``out``.
+    ``intro``: a Markdown file placed after the Markdown page's header.
+    ``markdown``: write the results page there instead of results.md (e.g. RESULTS.md), its links relative to it:
+    what was run, per-task tables of the primary metric, aggregates, learning curves, and with ``findings`` (a
+    Markdown file of ``## `` questions) a linked list of them; ``protocol`` names the protocol file and its commit.
+    ``archive``: write the runs of profiles that are not today's (``is_current``) there, every table, and leave
+    them out of everything else.
     ``reps``, ``seed``: the bootstrap resamples behind the aggregates' intervals (see ``aggregates``).
-    No output may be one of the files read, and an existing ``markdown`` file that is not a report is
+    No output may be one of the files read, and an existing ``markdown`` or ``archive`` file that is not a report is
     replaced only with ``force`` (``dmc.paths.check_output``).
 
-    Returns the paths written: {"csv", "md", "tex", "html", "aggregate_csv": str, "figures": [str, ...]},
-    and "skipped": [{"from", "reason"}, ...], the records read but not counted (see ``load_records``) and the figures
-    that could not be drawn from a record; results.md and index.html list them too.
+    Returns the paths written: {"csv", "md", "tex", "html", "aggregate_csv": str, "figures": [str, ...]} ("md" is
+    ``markdown`` where given; "markdown", "archive" where given), and "skipped": [{"from", "reason"}, ...], the
+    records read but not counted (see ``load_records``) and the figures that could not be drawn from a record; the
+    Markdown page and index.html list them too.
     """
     from tqdm import tqdm
 
     paths = [paths] if isinstance(paths, (str, os.PathLike)) else list(paths)
     out = Path(out)
-    _check_outputs(paths, out, intro, markdown, force)
+    _check_outputs(paths, out, intro, markdown, force, archive, [("--findings", findings), ("--protocol", protocol)])
     runs, estimators, failed, skipped = load_records(paths)
-    intro_text = ""
-    if intro is not None:
-        if not Path(intro).exists():
-            raise DmcError(f"--intro {intro}: no such file")
-        try:
-            intro_text = read_bounded(intro).decode()
-        except NotReadable as e:
-            raise DmcError(f"--intro {e}") from None
-        except UnicodeDecodeError:
-            raise DmcError(f"--intro {intro}: not UTF-8 text") from None
+    intro_text = "" if intro is None else _read_text(intro, "--intro")
+    if findings is not None:
+        _read_text(findings, "--findings")
+    archived = [r for r in runs if not is_current(r)] if archive is not None else []
+    runs = [r for r in runs if is_current(r)] if archive is not None else runs
     summary = summarize(runs)
     tables = _tables(summary)
     aggs = aggregates(runs, reps=reps, seed=seed)
@@ -1008,21 +1370,28 @@ def write_report(paths, out: "str | os.PathLike" = "report", quiet: bool = True,
     writer = csv.DictWriter(buf, fieldnames=CSV_FIELDS, lineterminator="\n")
     writer.writeheader()
     writer.writerows(summary)
-    written = {"csv": out / "results.csv", "md": out / "results.md", "tex": out / "results.tex",
-               "html": out / "index.html", "aggregate_csv": out / "aggregate.csv"}
-    rel = [(s, c, Path(p).relative_to(out).as_posix()) for s, c, p in figures]
+    written = {"csv": out / "results.csv", "md": Path(markdown) if markdown is not None else out / "results.md",
+               "tex": out / "results.tex", "html": out / "index.html", "aggregate_csv": out / "aggregate.csv"}
     write_text_atomic(written["csv"], buf.getvalue())
     write_text_atomic(written["aggregate_csv"], _aggregate_csv(aggs))
     comparison = paper_comparison(summary)
-    write_text_atomic(written["md"], _markdown(tables, estimators, failed, runs, paths, rel, comparison, intro_text,
-                                               skipped, aggs))
-    if markdown is not None:
-        markdown = Path(markdown)
-        rel_md = [(s_, c, Path(os.path.relpath(p, markdown.resolve().parent)).as_posix())
-                  for s_, c, p in ((s_, c, Path(p).resolve()) for s_, c, p in figures)]
-        write_text_atomic(markdown, _markdown(tables, estimators, failed, runs, paths, rel_md, comparison, intro_text,
-                                              skipped, aggs))
-        written["markdown"] = markdown
+    if markdown is None:
+        rel = [(s, c, Path(p).relative_to(out).as_posix()) for s, c, p in figures]
+        write_text_atomic(written["md"], _markdown(tables, estimators, failed, runs, paths, rel, comparison, intro_text,
+                                                   skipped, aggs))
+    else:
+        rel = [(s, c, _relative(p, markdown)) for s, c, p in figures]
+        link = (lambda f: None if f is None else _relative(f, markdown))
+        write_text_atomic(written["md"], _page(
+            runs, failed, skipped, aggs, rel, protocol=protocol, archive_link=link(archive), findings=findings,
+            findings_link=link(findings), out_link=link(out) + "/", intro=intro_text))
+        written["markdown"] = written["md"]
+    if archive is not None:
+        old = summarize(archived)
+        text = _markdown(_tables(old), estimators, [], archived, paths, [], paper_comparison(old), ARCHIVE_NOTE, [],
+                         aggregates(archived, reps=reps, seed=seed), title="# dmc report: archive of older profiles")
+        write_text_atomic(archive, text)
+        written["archive"] = Path(archive)
     write_text_atomic(written["tex"], _latex(tables))
     write_text_atomic(written["html"], _html(tables, estimators, failed, runs, figures, out, comparison, skipped,
                                              aggs))

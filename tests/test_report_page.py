@@ -1,0 +1,72 @@
+"""The results page (``dmc report --markdown``), the archive of older profiles (``--archive``) and profile
+names that say what differs from the base profile."""
+
+from __future__ import annotations
+
+import json
+
+from dmc.experiments.profiles import get_run_profile
+from dmc.experiments.report import _run_minutes, load_records, write_report
+
+HOP, HOP_K = "hopper-gravity-m-m", "hopper-kinematic-m-m"
+
+
+def rec(algo, seed, final, profile="cpu", task=HOP, **extra):
+    return {"task": task, "algo": algo, "seed": seed, "profile": profile, "physics": "mujoco210",
+            "normalized_score": {"last": final - 1, "best": final + 5},
+            "budgets": {"iql_steps": 60000, "eval_every": 5000, "eval_episodes": 10, "final_eval_episodes": 100,
+                        "defaults": "2026-12-22"},
+            "curve": [{"step": s, "normalized": final * s / 6, "return_mean": 0.0} for s in range(1, 7)],
+            "final_evaluation": {"episodes": 100, "seed": 100000,
+                                 "final": {"normalized": final, "se": 0.5, "length_mean": 300.0},
+                                 "best": {"normalized": final + 2, "se": 0.5, "length_mean": 300.0}}, **extra}
+
+
+def test_a_hashed_profile_name_is_spelled_out_from_the_record_budgets(tmp_path):
+    name = get_run_profile("cpu", learner_overrides={"beta": 0.0}).name  # cpu+<6 hex digits>
+    r = rec("iql-target", 0, 10.0, profile=name)
+    r["budgets"]["learner_overrides"] = {"beta": 0.0}
+    old = {**rec("iql", 0, 5.0, profile=get_run_profile("cpu", prior_lambda=1.0).name), "physics": None}
+    old["budgets"] = {"prior_lambda": 1.0}  # before the defaults of 2026-12-22, before physics existed
+    (tmp_path / "a.json").write_text(json.dumps(r))
+    (tmp_path / "b.json").write_text(json.dumps({k: v for k, v in old.items() if k != "physics"}))
+    profiles = sorted(x["profile"] for x in load_records(tmp_path)[0])
+    assert profiles == ["cpu+learner.beta=0", "cpu-v2+prior_lambda=1@native"]
+
+
+def test_the_page_shows_the_current_profiles_and_the_archive_the_others(tmp_path):
+    records = tmp_path / "results"
+    records.mkdir()
+    rows = [rec("dmc", 0, 40.0), rec("dmc", 1, 50.0), rec("iql", 0, 10.0), rec("iql", 1, 14.0),
+            rec("iql-target", 0, 20.0, task=HOP_K), {**rec("dmc", 0, 99.0), "profile": "cpu-v1"}]
+    for i, r in enumerate(rows):
+        (records / f"{i}.json").write_text(json.dumps(r))
+    findings = tmp_path / "docs" / "findings.md"
+    findings.parent.mkdir()
+    findings.write_text("# Findings\n\n## Does DmC beat IQL?\n\nOn hopper, yes. More\nhere.\n\n## Why?\n\nBecause.\n")
+    out, page, archive = tmp_path / "results" / "report", tmp_path / "RESULTS.md", tmp_path / "docs" / "archive.md"
+    written = write_report([records], out, markdown=page, archive=archive, findings=findings, reps=100)
+    assert written["md"] == str(page) and not (out / "results.md").exists()
+    md = page.read_text()
+    headings = [ln for ln in md.splitlines() if ln.startswith("## ")]
+    assert headings == ["## Per task: cpu, final policy over 100 episodes", "## Aggregates", "## Learning curves",
+                        "## Findings"]
+    assert md.startswith("# dmc report: results\n\n5 runs: 2 tasks") and "60k learner steps" in md
+    table = md.split("### cpu: gravity shift\n\n", 1)[1].split("\n\n", 1)[0].splitlines()
+    assert table[0] == "| Task | DmC | IQL | paper DmC | paper IQL |"
+    assert table[2] == f"| {HOP} | **45.0 ± 5.0 (2)** | 12.0 ± 2.0 (2) | 30.6 ± 5.5 | 11.2 ± 1.1 |"
+    assert f"| {HOP_K} | **20.0 ± 0.5† (1)** |" in md  # one seed: the error over its episodes, marked
+    assert "DmC is above IQL on 1 of 1 task" in md and "99.0" not in md  # cpu-v1 is in the archive only
+    assert "P(DmC > algorithm)" in md and "(results/report/figures/cpu-hopper-gravity-m-m-curves.png)" in md
+    assert "- [Does DmC beat IQL?](docs/findings.md#does-dmc-beat-iql) On hopper, yes." in md
+    assert "[archive.md](docs/archive.md)" in md
+    old = archive.read_text()
+    assert old.startswith("# dmc report: archive") and "## Profile cpu-v1" in old and "## Profile cpu\n" not in old
+
+
+def test_a_resumed_run_counts_every_process_that_trained_it_under_either_field_name():
+    stages = {"stage_seconds": {"diffusion": 60.0, "train": 60.0}}
+    assert _run_minutes(stages) == 2.0
+    assert _run_minutes({**stages, "resumed": {"train_seconds_total": 240.0}}) == 5.0
+    old = {**stages, "resumed": {"train_seconds_all_sessions": 240.0}}  # the field's name before 2026-12-22
+    assert _run_minutes(old) == 5.0
