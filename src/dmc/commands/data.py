@@ -1,4 +1,4 @@
-"""``dmc data info|check|make|fetch``: inspect, validate, generate and fetch datasets."""
+"""``dmc data info|check|make|export|fetch``: inspect, validate, generate, convert and fetch datasets."""
 
 from __future__ import annotations
 
@@ -29,10 +29,19 @@ def register(sub) -> None:
     make.add_argument("--size", type=positive_int, help="transitions (default: the quality's D4RL size)")
     make.add_argument("--episodes", type=positive_int, help="whole episodes instead of --size")
     make.add_argument("--seed", type=non_negative_int, default=0)
-    make.add_argument("--out", help="output .hdf5/.h5 (HDF5) or .npz, by its extension (default: into the cache)")
+    make.add_argument("--out", help="output .hdf5/.h5 (HDF5) or .npz, by its extension, or minari:ID (a Minari "
+                      "dataset in Minari's local root; pip install 'dmc[minari]') (default: into the cache)")
     add_force(make)
     make.add_argument("--json", action="store_true")
     make.set_defaults(func=run_make)
+
+    export = dsub.add_parser("export", help="write a dataset file as a Minari dataset")
+    export.add_argument("file", help="a dataset file dmc reads (.hdf5, .h5, .npz)")
+    export.add_argument("--minari", required=True, metavar="ID", help="the Minari dataset id, e.g. dmc/hopper-gravity/medium-v0")
+    export.add_argument("--domain", help="the domain the data was made in (default: the file's metadata/domain)")
+    export.add_argument("--force", action="store_true", help="replace a Minari dataset of that id")
+    export.add_argument("--json", action="store_true")
+    export.set_defaults(func=run_export)
 
     fetch = dsub.add_parser("fetch", help="get the published target files (otdf: the paper's 24 target datasets), "
                             "sha256-checked")
@@ -92,19 +101,43 @@ ABSOLUTE_MATCH = 1e-5  # a made or published file replays at ~1e-7 in its own do
 
 def run_make(args) -> int:
     from dmc.behavior.make import make_dataset, out_format
+    from dmc.data.minari_io import MINARI_PREFIX, is_minari_spec
     from dmc.paths import check_output
 
-    if args.out:
+    minari_id = args.out[len(MINARI_PREFIX):] if is_minari_spec(args.out) else None
+    if args.out and minari_id is None:
         out_format(args.out)  # a folder or a wrong extension is said first
         check_output(args.out, {}, force=args.force, kind=MADE_DATASET)
     path, summary = make_dataset(args.domain, args.quality, size=args.size, episodes=args.episodes,
-                                 seed=args.seed, out=args.out)
+                                 seed=args.seed, out=None if minari_id is not None else args.out)
+    if minari_id is not None:  # made into the cache as usual, then written as the Minari dataset
+        path = _to_minari(path, minari_id, args.domain, args.force)
     if args.json:
         print_json({"path": str(path), **summary})
     else:
         r = summary["returns"]
         print(f"wrote {path}: {summary['n']} transitions, {summary['episodes']} episodes, "
               f"return mean {r['mean']:.1f} (min {r['min']:.1f}, max {r['max']:.1f})")
+    return 0
+
+
+def _to_minari(path, dataset_id: str, domain: str | None, force: bool):
+    from dmc.data import load
+    from dmc.data.minari_io import write_minari
+
+    return write_minari(load(path, domain=domain), dataset_id, domain=domain, force=force)
+
+
+def run_export(args) -> int:
+    from dmc.data import load, summarize
+    from dmc.data.minari_io import MINARI_PREFIX
+
+    folder = _to_minari(args.file, args.minari, args.domain, args.force)
+    s = summarize(load(MINARI_PREFIX + args.minari, domain=args.domain))  # read back: what a user will read
+    if args.json:
+        print_json({"path": str(folder), "dataset_id": args.minari, **s})
+    else:
+        print(f"wrote {folder}: {s['n']} transitions, {s['episodes']} episodes (minari:{args.minari})")
     return 0
 
 

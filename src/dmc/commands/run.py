@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dmc.commands import add_target_dir, non_negative_int, print_json
+from dmc.commands import add_target_dir, non_negative_int, positive_int, print_json
 from dmc.errors import DmcError
 
 
@@ -33,6 +33,9 @@ def register(sub) -> None:
     p.add_argument("--publish", metavar="DIR", help="also write the result record to DIR/<profile>/<name>.json "
                    "(e.g. results/, which dmc report reads)")
     p.add_argument("--wandb", action="store_true", help="also log to W&B (offline unless WANDB_MODE/WANDB_API_KEY)")
+    p.add_argument("--log-every", type=positive_int, default=1000, metavar="N",
+                   help="log the training losses every N learner steps (TensorBoard under <run>/tb/, and W&B); "
+                        "logging only, no number changes (default 1000)")
     p.add_argument("--print-config", action="store_true",
                    help="print the run's whole configuration (the profile with --set and the algorithm's fixed "
                         "fields, its diffusion profile, the algorithm) as JSON and exit without running")
@@ -68,10 +71,10 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def run_cmd(args) -> int:
-    from dmc.experiments import get_run_profile, run, run_seeds
-    from dmc.experiments.profiles import parse_run_overrides
+    from dmc.experiments import run, run_seeds
+    from dmc.experiments.pipeline import profile_with
 
-    profile = get_run_profile(args.profile, **parse_run_overrides(args.set, args.profile))
+    profile = profile_with(args.profile, args.set)  # the parser dx.run(..., overrides=) uses
     if args.print_config:
         print_json(resolved_config(args.algo, profile))
         return 0
@@ -91,11 +94,11 @@ def run_cmd(args) -> int:
             raise DmcError("--name names one run; with --seeds every seed gets its default run name")
         recs = run_seeds(task, args.algo, profile, parse_seeds(args.seeds), source=args.source,
                          target=args.target, runs_dir=args.runs, quiet=quiet, wandb=args.wandb, publish=args.publish,
-                         target_dir=args.target_dir)
+                         target_dir=args.target_dir, log_every=args.log_every)
     else:
         recs = [run(task, args.algo, profile, args.seed, source=args.source, target=args.target,
                     runs_dir=args.runs, name=args.name, quiet=quiet, wandb=args.wandb, publish=args.publish,
-                    target_dir=args.target_dir)]
+                    target_dir=args.target_dir, log_every=args.log_every)]
     keys = ("task", "algo", "seed", "profile", "run_dir", "normalized_score", "stage_seconds")
     if args.json:
         summaries = [{k: rec[k] for k in (*keys, "final_evaluation") if k in rec} for rec in recs]

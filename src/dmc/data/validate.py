@@ -73,7 +73,9 @@ def check_for_domain(data: Transitions, path: "str | os.PathLike | None", domain
     Returns warnings (strings) when
       - actions lie outside the domain's action bounds by more than ``ACTION_TOLERANCE`` (D4RL data
         are clipped, so this may be intended; the count and the largest |a| are given);
-      - it has fewer rows than ``batch_size`` (batches then repeat rows; sampling still works).
+      - it has fewer rows than ``batch_size`` (batches then repeat rows; sampling still works);
+      - its ``metadata["physics"]`` is not ``domain``'s (a Minari dataset of a stock Gymnasium
+        environment is ``native``, the default domains ``mujoco210``: the same robot, other dynamics).
     """
     d = get_domain(domain)
     if role not in ROLES:
@@ -99,6 +101,11 @@ def check_for_domain(data: Transitions, path: "str | os.PathLike | None", domain
                            f"is given as the {role} data of {d.name}: source and target look swapped")
         raise DmcError(f"{name}: metadata/domain says it was made in {made_in.name}, but the {role} domain "
                        f"is {d.name}: another shift of {d.robot.name}")
+
+    physics = data.metadata.get("physics")
+    if isinstance(physics, str) and physics != d.physics:
+        warnings.append(f"{name}: {role} data was made in {physics} physics, but {d.name} has {d.physics} physics "
+                        f"(its one-step dynamics differ); {d.key}@{physics} is the domain of that physics")
 
     n = len(data)
     if n < min_rows:

@@ -87,7 +87,9 @@ TRAIN_FIELDS = ("width", "blocks", "dim_t", "fourier_dim", "layer_norm", "matmul
                 "lr", "weight_decay", "adam_b2", "grad_clip", "ema_decay", "cond_drop", "steps_per_call")
 
 PROFILES = {
-    "demo": Profile("demo", width=256, train_steps=3000, batch_size=256, sample_steps=16, num_samples=50_000),
+    # demo: the run profile demo's diffusion budget (dmc.experiments.profiles), so that
+    # ``train_and_generate(..., profile="demo")`` and ``dx.run(..., "demo")`` train the same model
+    "demo": Profile("demo", width=256, train_steps=2000, batch_size=256, sample_steps=16, num_samples=20_000),
     "cpu": Profile("cpu", width=512, train_steps=30_000, batch_size=256, sample_steps=32, num_samples=200_000,
                    checkpoint_every=5000),
     # SynthER's / the official code's budget, Heun-128 with SynthER's churn settings

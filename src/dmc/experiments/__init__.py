@@ -7,7 +7,7 @@ from importlib import import_module
 
 _WHERE = {
     "ALGOS": "algos", "Algo": "algos", "get_algo": "algos",
-    "run": "pipeline", "run_seeds": "pipeline",
+    "run": "pipeline", "run_seeds": "pipeline", "profile_with": "pipeline",
     "PROFILES": "profiles", "RunProfile": "profiles", "get_run_profile": "profiles",
     "Task": "tasks", "paper_tasks": "tasks", "parse_task": "tasks",
 }

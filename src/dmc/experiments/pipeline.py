@@ -35,7 +35,7 @@ from dmc.data.obs_norm import ObsNormalizer
 from dmc.errors import DmcError
 from dmc.experiments.algos import Algo, get_algo
 from dmc.experiments.cache import cached_stage
-from dmc.experiments.profiles import RunProfile, get_run_profile
+from dmc.experiments.profiles import RunProfile, get_run_profile, parse_run_overrides
 from dmc.experiments.runfolder import run_folder
 from dmc.experiments.tasks import DataTask, Task, data_task, parse_task
 from dmc.names import check_name
@@ -476,11 +476,12 @@ def manifest(t: Task, a: Algo, p: RunProfile, seed: int, data: dict) -> dict:
             "treatment": asdict(treatment_for(a, p)), "learner": a.learner}
 
 
-def _train_config(p: RunProfile, seed: int, n_real: int | None = None) -> TrainConfig:
+def _train_config(p: RunProfile, seed: int, n_real: int | None = None,
+                  log_every: int = TrainConfig.log_every) -> TrainConfig:
     """The loop's config; ``n_real`` (the real source rows before the synthetic ones) sets the official
-    synthetic share."""
+    synthetic share. ``log_every`` is logging only: not in the profile, so it changes no run's identity."""
     return TrainConfig(steps=p.iql_steps, eval_every=p.eval_every, eval_episodes=p.eval_episodes, seed=seed,
-                       synthetic_fraction=p.synthetic_share(n_real), **p.batch_sizes())
+                       synthetic_fraction=p.synthetic_share(n_real), log_every=log_every, **p.batch_sizes())
 
 
 def _task(task, source, target):
@@ -495,13 +496,41 @@ def _task(task, source, target):
     return parse_task(task) if isinstance(task, str) else task
 
 
+def profile_with(profile: "str | RunProfile", overrides: "dict | list[str] | None" = None) -> RunProfile:
+    """``profile`` with ``overrides`` applied through ``--set``'s parser (``parse_run_overrides``), so
+    Python and the shell accept, type and refuse the same keys. A dict's values are written as
+    ``--set`` text first: numbers and bools as themselves, tuples and lists comma-separated, None as none."""
+    if not overrides:
+        return get_run_profile(profile)
+    if isinstance(overrides, str):
+        raise DmcError(f"overrides={overrides!r}: expected a dict of FIELD: VALUE or a list of 'FIELD=VALUE' "
+                       "strings, not one string")
+    items = [f"{k}={_set_text(v)}" for k, v in overrides.items()] if isinstance(overrides, dict) else list(overrides)
+    return get_run_profile(profile, **parse_run_overrides(items, profile))
+
+
+def _set_text(value) -> str:
+    if value is None:
+        return "none"
+    if isinstance(value, (tuple, list)):
+        return ",".join(str(v) for v in value)
+    return str(value)
+
+
 def run(task: "str | Task | None", algo: str = "dmc", profile: "str | RunProfile" = "cpu", seed: int = 0,
         source: "str | Path | None" = None, target: "str | Path | None" = None,
         runs_dir: "str | Path" = "runs", name: str | None = None, quiet: bool = False, wandb: bool = False,
-        publish: "str | Path | None" = None, target_dir: "str | Path | None" = None) -> dict:
-    """Run one experiment end to end and return its summary (also written to ``runs/<name>/result.json``).
+        publish: "str | Path | None" = None, target_dir: "str | Path | None" = None,
+        overrides: "dict | list[str] | None" = None, log_every: int = TrainConfig.log_every) -> dict:
+    """Run one experiment end to end and return its summary (also written to ``runs/<name>/result.json``;
+    the record's ``run_dir`` says where).
 
-    Evaluations are logged as TensorBoard scalars under ``runs/<name>/tb/`` and, with ``wandb``, to W&B.
+    ``overrides``: profile fields changed, the keys of ``dmc run --set`` parsed the same way
+    (``{"iql_steps": 3000, "diffusion.num_samples": 5000, "learner.expectile": 0.8}`` or
+    ``["iql_steps=3000", ...]``); a changed budget renames the profile ``<profile>+<hash>``.
+
+    Evaluations are logged as TensorBoard scalars under ``runs/<name>/tb/`` and, with ``wandb``, to W&B;
+    the training losses every ``log_every`` learner steps.
     ``publish``: also write the record as ``<publish>/<profile>/<name>.json`` (the committed ``results/``
     that ``dmc report`` reads, so later work extends the tables without rerunning).
     ``target_dir``: where the task's published target file is looked for when ``target`` is None
@@ -510,7 +539,7 @@ def run(task: "str | Task | None", algo: str = "dmc", profile: "str | RunProfile
 
     t = _task(task, source, target)
     a = get_algo(algo)
-    p = a.profile(get_run_profile(profile))  # with the algorithm's fixed profile fields
+    p = a.profile(profile_with(profile, overrides))  # with the algorithm's fixed profile fields
     a.knobs(p.learner_knobs())  # an algorithm's fixed learner knob set otherwise: refused before any stage
     name = check_name(name, "--name") if name else f"{t.name}-{a.name}-{p.name}-s{seed}"
     out = Path(runs_dir) / name
@@ -530,9 +559,9 @@ def run(task: "str | Task | None", algo: str = "dmc", profile: "str | RunProfile
         try:
             res = train_offline(prep["state"], prep["update"], prep["train_src"], prep["train_scores"],
                                 prep["train_tar"], t.target_domain, treatment_for(a, p),
-                                _train_config(p, seed, prep["n_real"]),
+                                _train_config(p, seed, prep["n_real"], log_every),
                                 out, quiet, on_eval=tracker.log, source_domain=t.source_domain,
-                                n_real=prep["n_real"], obs_norm=prep["obs_norm"])
+                                n_real=prep["n_real"], obs_norm=prep["obs_norm"], on_losses=tracker.log_losses)
         finally:
             tracker.close()
         seconds["train"] = time.time() - t0
@@ -543,8 +572,10 @@ def run_seeds(task: "str | Task | None", algo: str = "dmc", profile: "str | RunP
               seeds: "list[int] | tuple[int, ...]" = (0, 1, 2), source: "str | Path | None" = None,
               target: "str | Path | None" = None, runs_dir: "str | Path" = "runs", quiet: bool = False,
               wandb: bool = False, publish: "str | Path | None" = None,
-              target_dir: "str | Path | None" = None) -> list[dict]:
-    """``run`` for several seeds in one process, their training vmapped in one jitted call.
+              target_dir: "str | Path | None" = None, overrides: "dict | list[str] | None" = None,
+              log_every: int = TrainConfig.log_every) -> list[dict]:
+    """``run`` for several seeds in one process, their training vmapped in one jitted call
+    (``overrides`` and ``log_every`` as ``run``'s).
 
     Each seed gets its own scores, synthetic data, prior and initial state (the stages are the same
     cached stages ``run`` uses, so a seed's stages are shared with its single-seed run) and its own run
@@ -560,7 +591,7 @@ def run_seeds(task: "str | Task | None", algo: str = "dmc", profile: "str | RunP
         raise DmcError(f"--seeds: expected distinct seeds like 0,1,2, got {seeds}")
     t = _task(task, source, target)
     a = get_algo(algo)
-    p = a.profile(get_run_profile(profile))  # with the algorithm's fixed profile fields
+    p = a.profile(profile_with(profile, overrides))  # with the algorithm's fixed profile fields
     a.knobs(p.learner_knobs())
     group = Path(runs_dir) / f"{t.name}-{a.name}-{p.name}-seeds{'-'.join(map(str, seeds))}"
     t0 = time.time()
@@ -584,9 +615,11 @@ def run_seeds(task: "str | Task | None", algo: str = "dmc", profile: "str | RunP
             results = train_offline_seeds([q["state"] for q in preps], preps[0]["update"],
                                           [q["train_src"] for q in preps], [q["train_scores"] for q in preps],
                                           [q["train_tar"] for q in preps], t.target_domain, treatment_for(a, p),
-                                          _train_config(p, seeds[0], preps[0]["n_real"]), group, quiet, [tr.log for tr in trackers],
+                                          _train_config(p, seeds[0], preps[0]["n_real"], log_every), group, quiet,
+                                          [tr.log for tr in trackers],
                                           source_domain=t.source_domain, n_real=preps[0]["n_real"],
-                                          obs_norms=[q["obs_norm"] for q in preps])
+                                          obs_norms=[q["obs_norm"] for q in preps],
+                                          on_losses=[tr.log_losses for tr in trackers])
         finally:
             for tr in trackers:
                 tr.close()

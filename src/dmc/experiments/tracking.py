@@ -1,7 +1,10 @@
 """Experiment tracking: TensorBoard event files for every run, W&B when asked for.
 
 Each evaluation row of the training loop (step, normalized score, returns, mean losses) becomes a
-scalar per key. TensorBoard files go to ``<run>/tb/`` (``tensorboard --logdir runs/``). W&B is
+scalar per key; the training losses come every ``log_every`` learner steps instead (``log_losses``,
+the means the scan-fused loop returns per segment of its chunk), so a curve has more than one point
+per evaluation. TensorBoard files go to ``<run>/tb/`` (``tensorboard --logdir runs/``, ``pip install
+'dmc[tensorboard]'`` for the viewer). W&B is
 optional (``pip install 'dmc[wandb]'``) and offline unless ``WANDB_MODE`` or ``WANDB_API_KEY``
 says otherwise, so ``--wandb`` never needs a network; ``wandb sync`` uploads an offline run later.
 """
@@ -22,6 +25,7 @@ class Tracker:
         self.tb = SummaryWriter(logdir=str(self.folder / "tb"), flush_secs=10)
         self.tb.add_text("config", f"```\n{config}\n```", 0)
         self.wandb = None
+        self.per_segment: set[str] = set()  # the keys log_losses reports; the evaluation rows leave them out
         if wandb:
             try:
                 import wandb as wb
@@ -31,9 +35,20 @@ class Tracker:
             self.wandb = wb.init(project=os.environ.get("WANDB_PROJECT", "dmc"), name=name, config=config,
                                  dir=str(self.folder), mode=mode, resume="allow", id=_wandb_id(name))
 
+    def log_losses(self, points: "list[tuple[int, dict]]") -> None:
+        """Training metrics ``[(step, {key: mean over the steps since the previous point})]``."""
+        for step, values in points:
+            scalars = {k: float(v) for k, v in values.items()}
+            self.per_segment.update(scalars)
+            for key, value in scalars.items():
+                self.tb.add_scalar(f"train/{key}", value, int(step))
+            if self.wandb is not None:
+                self.wandb.log(scalars, step=int(step))
+
     def log(self, row: dict) -> None:
         step = int(row["step"])
-        scalars = {k: float(v) for k, v in row.items() if k != "step" and isinstance(v, (int, float))}
+        scalars = {k: float(v) for k, v in row.items()
+                   if k != "step" and k not in self.per_segment and isinstance(v, (int, float))}
         for key, value in scalars.items():
             self.tb.add_scalar(f"eval/{key}" if _is_eval(key) else f"train/{key}", value, step)
         self.tb.flush()

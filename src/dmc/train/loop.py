@@ -44,6 +44,17 @@ class TrainConfig:
     # The official DmC code adds max(N, 1M) samples to an N-row source buffer, so >= 1/2 of its draws
     # are synthetic; 0.5 reproduces that share without generating 1M samples.
     synthetic_fraction: float | None = None
+    # training losses are also reported every this many steps (TensorBoard), as means over the steps
+    # between: the chunk's scan returns them, so nothing else changes (see ``log_length``)
+    log_every: int = 1000
+
+
+def log_length(eval_every: int, log_every: int) -> int:
+    """The steps each logged loss averages: the smallest divisor of the chunk (``eval_every``) that is
+    at least ``log_every``, so every chunk splits into equal segments (1000 of 5000: 5; of 2500: 1250)."""
+    if isinstance(log_every, bool) or not isinstance(log_every, int) or log_every < 1:
+        raise DmcError(f"log_every (--log-every N): expected an integer >= 1, got {log_every!r}")
+    return next(d for d in range(min(log_every, eval_every), eval_every + 1) if eval_every % d == 0)
 
 
 def _host_arrays(data: Transitions, scores: np.ndarray | None, n_real: int | None = None) -> dict:
@@ -74,12 +85,15 @@ def sample_indices(key, n_rows: int, batch: int, n_real: int | None = None, synt
 
 
 def make_chunk(update: Callable, treatment: Treatment, cfg: TrainConfig, length: int, seed_axes=None,
-               n_real: int | None = None):
-    """jit(scan) of ``length`` steps: sample, weight the source batch, update.
+               n_real: int | None = None, segments: int = 1):
+    """jit(scan) of ``length`` steps: sample, weight the source batch, update; returns (state, the
+    metrics' means over the chunk).
 
     With ``seed_axes = (src_axes, tar_axes)`` (dicts of 0 or None per array) the chunk is vmapped over
     a leading seed axis of the state and of the arrays marked 0: several seeds in one call. ``n_real``:
-    the source rows before it are real, the rest synthetic (``cfg.synthetic_fraction``).
+    the source rows before it are real, the rest synthetic (``cfg.synthetic_fraction``). ``segments``
+    > 1 also returns the means over each of that many equal runs of steps (the logged losses), taken
+    from the same per-step metrics the scan stacks: the state and the chunk's means are unchanged.
     """
 
     def sample(key, arrays, n, real=None, frac=None):
@@ -97,7 +111,10 @@ def make_chunk(update: Callable, treatment: Treatment, cfg: TrainConfig, length:
 
     def run(state, src_all, tar_all):
         (state, _, _), metrics = jax.lax.scan(body, (state, src_all, tar_all), None, length=length)
-        return state, jax.tree.map(jnp.mean, metrics)
+        if segments == 1:
+            return state, jax.tree.map(jnp.mean, metrics)
+        parts = jax.tree.map(lambda x: x.reshape(segments, -1).mean(axis=1), metrics)
+        return state, jax.tree.map(jnp.mean, metrics), parts
 
     if seed_axes is not None:
         run = jax.vmap(run, in_axes=(0, *seed_axes))
@@ -244,6 +261,16 @@ def check_finite(metrics: dict, actor_params, step: int, seed_index: int | None 
                    f"and the learning rates (--set learner.lr=...)")
 
 
+def loss_points(parts: dict | None, means: dict, seed_index: int | None, done: int, seg_len: int) -> list:
+    """``[(step, {metric: value})]`` of one seed's chunk ending at ``done``: its segments' means, or,
+    with one segment, the chunk's ``means`` themselves."""
+    if parts is None:
+        return [(done, means)]
+    per = {k: np.asarray(v if seed_index is None else v[seed_index]) for k, v in parts.items()}
+    k = len(next(iter(per.values())))
+    return [(done - (k - 1 - j) * seg_len, {name: float(v[j]) for name, v in per.items()}) for j in range(k)]
+
+
 def train_offline(
     state: LearnerState,
     update: Callable,
@@ -259,6 +286,7 @@ def train_offline(
     source_domain: str | None = None,
     n_real: int | None = None,
     obs_norm: Callable[[np.ndarray], np.ndarray] | None = None,
+    on_losses: Callable[[list[tuple[int, dict]]], None] | None = None,
 ) -> dict:
     """Train from ``state`` (or resume from ``out/checkpoint.msgpack``); return the summary.
 
@@ -266,7 +294,9 @@ def train_offline(
     evaluation: step, return mean/std, normalized score, mean losses and batch diagnostics of the
     chunk; with ``source_domain`` also the return there, ``source_return_mean``/``source_normalized``,
     which says whether a collapse in the target is the shift or instability). ``on_eval(row)`` is
-    called with each new row once it is checkpointed (logging; not called for resumed rows).
+    called with each new row once it is checkpointed (logging; not called for resumed rows), and
+    ``on_losses(points)`` just before it with the chunk's training metrics every ``cfg.log_every`` steps,
+    ``[(step, {metric: mean since the previous point}), ...]``.
     ``n_real``: rows of ``source`` from there on are synthetic. ``eval_domain`` None (data with no
     simulator): nothing is evaluated, the rows hold the offline diagnostics (the chunk's Q/V means, the
     action error on the target and source data), ``normalized_score`` and ``best_step`` are None. ``obs_norm``: the data's observations
@@ -281,7 +311,8 @@ def train_offline(
     """
     return train_offline_seeds([state], update, [source], [source_scores], [target], eval_domain, treatment, cfg,
                                out, quiet, None if on_eval is None else [on_eval], source_domain, n_real,
-                               None if obs_norm is None else [obs_norm])[0]
+                               None if obs_norm is None else [obs_norm],
+                               None if on_losses is None else [on_losses])[0]
 
 
 def train_offline_seeds(
@@ -299,6 +330,7 @@ def train_offline_seeds(
     source_domain: str | None = None,
     n_real: int | None = None,
     obs_norms: list | None = None,
+    on_losses: list[Callable[[list[tuple[int, dict]]], None]] | None = None,
 ) -> list[dict]:
     """``train_offline`` for several seeds at once, their updates vmapped in one jitted call.
 
@@ -336,12 +368,15 @@ def train_offline_seeds(
                   for c, b in zip(curves, best)]
     write_text_atomic(out / "train_config.json", json.dumps({**asdict(cfg), "treatment": asdict(treatment),
                                                              "vmapped_seeds": n}, indent=2))
+    seg_len = log_length(cfg.eval_every, cfg.log_every)
+    segments = cfg.eval_every // seg_len if on_losses else 1
     if vmapped:
         (src_all, src_axes), (tar_all, tar_axes) = seed_arrays(sources, source_scores, n_real), seed_arrays(targets)
-        run = make_chunk(update, treatment, cfg, cfg.eval_every, seed_axes=(src_axes, tar_axes), n_real=n_real)
+        run = make_chunk(update, treatment, cfg, cfg.eval_every, seed_axes=(src_axes, tar_axes), n_real=n_real,
+                         segments=segments)
     else:
         src_all, tar_all = device_arrays(sources[0], source_scores[0], n_real), device_arrays(targets[0])
-        run = make_chunk(update, treatment, cfg, cfg.eval_every, n_real=n_real)
+        run = make_chunk(update, treatment, cfg, cfg.eval_every, n_real=n_real, segments=segments)
     act = jax.jit(actor_action)
     probes = [action_probe(targets[i]) for i in range(n)]
     src_probe = action_probe(sources[0], n_real)
@@ -352,12 +387,13 @@ def train_offline_seeds(
     before = [c[-1].get("seconds", 0.0) if c else 0.0 for c in curves]
     t0 = time.time()
     while done < cfg.steps:
-        state, metrics = run(state, src_all, tar_all)
+        state, metrics, *parts = run(state, src_all, tar_all)
         done += cfg.eval_every
-        rows = []
+        rows, chunk_means = [], []
         for i in range(n):
             s_i = jax.tree.map(lambda x: x[i], state.actor) if vmapped else state.actor  # seed i's actor
             m_i = {k: float(v[i] if vmapped else v) for k, v in metrics.items()}
+            chunk_means.append(m_i)
             check_finite(m_i, s_i.params, done, None if n == 1 else i)
             norm = (obs_norms[i] if obs_norms else None) or (lambda o: o)  # env observations -> the data's scale
             ev = {} if eval_domain is None else evaluate_policy(eval_domain, lambda o: act(s_i, norm(o)),
@@ -374,6 +410,9 @@ def train_offline_seeds(
                 best[i] = {"step": done, "normalized": ev["normalized"], "actor": jax.device_get(s_i.params)}
         _save(ckpt, state, curves, vmapped, best)
         for i, row in enumerate(rows):
+            if on_losses is not None:
+                on_losses[i](loss_points(parts[0] if parts else None, chunk_means[i], i if vmapped else None, done,
+                                         seg_len))
             if on_evals is not None:
                 on_evals[i](row)
         bar.update(cfg.eval_every)
