@@ -16,6 +16,11 @@ def fake_run(task, algo, profile, seed, runs_dir, name, quiet=True, wandb=False,
         raise RuntimeError(f"boom in {name}")
     if algo == "flaky" and n == 1:
         raise RuntimeError("flaky first attempt")
+    if algo == "sleep":  # stands for a long run: says who it is, then trains for a minute
+        (folder / "pid").write_text(str(os.getpid()))
+        import time
+
+        time.sleep(60)
     if algo == "crash":
         os._exit(9)  # the interpreter dies: no traceback, no result
     score = 10.0 * seed + len(task)

@@ -228,3 +228,38 @@ def test_a_published_record_counts_as_done_on_a_machine_without_the_run_folders(
                       publish=str(publish))
     with pytest.raises(DmcError, match=r"is not this job's"):
         run_sweep(spec2, quiet=True, runner=FAKE)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGKILL"])
+def test_workers_die_with_their_sweep(tmp_path, sig):
+    """A sweep killed by a signal used to leave its workers training, unlogged, beside a rerun."""
+    import signal
+    import subprocess
+    import time
+
+    code = ("import sys; sys.path.insert(0, sys.argv[2]); from sweep_runners import fake_run\n"
+            "from dmc.experiments.sweep import make_spec, run_sweep\n"
+            "run_sweep(make_spec(tasks=['t'], algos=['sleep'], seeds=[0], out=sys.argv[1], profile='demo'),"
+            " quiet=True, runner=fake_run)")
+    sweep = subprocess.Popen([sys.executable, "-c", code, str(tmp_path), TESTS])
+    runs = tmp_path / "runs"
+    deadline = time.time() + 120
+    while time.time() < deadline and not [p for p in runs.glob("*/pid") if p.read_text().strip()]:
+        time.sleep(0.2)  # until the worker has written its whole pid
+    (worker_pid,) = [int(p.read_text()) for p in runs.glob("*/pid")]
+    sweep.send_signal(getattr(signal, sig))
+    sweep.wait(timeout=30)
+
+    def alive(pid: int) -> bool:  # a zombie (dead, not yet reaped by init) counts as gone
+        try:
+            return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"
+        except FileNotFoundError:
+            return False
+
+    deadline = time.time() + 20
+    while time.time() < deadline and alive(worker_pid):
+        time.sleep(0.2)
+    if alive(worker_pid):
+        os.kill(worker_pid, signal.SIGKILL)
+        pytest.fail(f"worker {worker_pid} outlived its sweep ({sig})")

@@ -6,27 +6,16 @@ A module of its own so that ``kernels`` (which ``make`` imports) does not import
 from __future__ import annotations
 
 import json
-import signal
 import sys
 from pathlib import Path
 
 from dmc.behavior.kernels import REFERENCE, SWITCH, on_reference, openblas_kernels
 from dmc.errors import DmcError
-
-
-def _end_with_parent() -> None:
-    """Linux: SIGTERM this process when its parent dies (prctl PR_SET_PDEATHSIG)."""
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        try:
-            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
-        except (OSError, AttributeError):
-            pass
+from dmc.process import end_with_parent
 
 
 def main(argv: list[str]) -> int:
-    _end_with_parent()  # before the slow imports: a parent killed meanwhile takes this process with it
+    end_with_parent()  # before the slow imports: a parent killed meanwhile takes this process with it
     args = json.loads(argv[0])
     error = Path(args["error"])
     if not on_reference():

@@ -28,6 +28,7 @@ from typing import Callable
 from dmc.errors import DmcError
 from dmc.names import check_name
 from dmc.paths import FolderBusy, NotReadable, folder_lock, read_bounded, write_text_atomic
+from dmc.process import end_with_parent
 
 BACKENDS = ("local", "ray")
 FOLDER_KEYS = ("out", "publish")  # a sweep file's folders: relative, inside the current folder
@@ -367,7 +368,9 @@ def slot_cores(slot: int, threads: int, cores: list[int]) -> list[int] | None:
 
 def _process_main(job: Job, threads: int, slot: int = 0, workers: int = 1) -> None:
     """Entry point of a local worker process: pinned to its slot's cores, with its share of an
-    accelerator's memory; output to the run's log, a traceback to error.txt."""
+    accelerator's memory; output to the run's log, a traceback to error.txt. It ends with the sweep:
+    a sweep killed by any signal leaves no worker training on (the rerun resumes the run)."""
+    end_with_parent()
     _single_thread_env(threads)
     os.environ.update(gpu_memory_share(workers))
     if hasattr(os, "sched_setaffinity"):
