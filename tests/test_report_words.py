@@ -26,7 +26,8 @@ def tracked() -> list[Path]:
     except (OSError, subprocess.CalledProcessError):
         pytest.skip("needs a git checkout")
     files = [ROOT / f for f in out.splitlines() if not f.startswith("results/")]  # records are data, not prose
-    return [f for f in files if f.suffix in SUFFIXES or f.name == "Makefile"]
+    here = Path(__file__).resolve()  # this file spells the words out to test the check
+    return [f for f in files if (f.suffix in SUFFIXES or f.name == "Makefile") and f.resolve() != here]
 
 
 def test_the_check_catches_the_words_and_spares_fixture_scopes():

@@ -6,6 +6,8 @@ import contextlib
 import fcntl
 import hashlib
 import os
+import re
+import socket
 import stat
 import tempfile
 import time
@@ -15,33 +17,106 @@ from dmc.errors import DmcError
 
 
 def dmc_home() -> Path:
-    """The cache root: ``$DMC_HOME``, default ``~/.cache/dmc``."""
-    return Path(os.environ.get("DMC_HOME", Path.home() / ".cache" / "dmc"))
+    """The cache root: ``$DMC_HOME``, default ``~/.cache/dmc``, as an absolute path.
+
+    Why absolute and checked: an empty ``DMC_HOME`` is the current folder (files land there) and a relative
+    one reaches Gymnasium as a relative XML path, which it looks up in its own assets; a regular file there
+    would fail at the first write, deep in a stage."""
+    value = os.environ.get("DMC_HOME")
+    if value is None:
+        return Path.home() / ".cache" / "dmc"
+    if not value.strip():
+        raise DmcError("DMC_HOME is set but empty: unset it (the default is ~/.cache/dmc) or set it to a folder")
+    home = Path(value).expanduser().absolute()
+    if home.exists() and not home.is_dir():
+        raise DmcError(f"DMC_HOME={home} exists and is not a folder; set DMC_HOME to a folder")
+    return home
 
 
 @contextlib.contextmanager
 def atomic_path(path: "str | os.PathLike"):
     """Yield a temp path in the same folder; on success fsync it and rename it over ``path``.
 
-    On any error the temp file is removed and an existing ``path`` is left untouched.
-    """
+    On any error the temp file is removed and an existing ``path`` is left untouched; an ``OSError`` (a full
+    disk, a read-only folder) names ``path``, not the hidden temp file. The temp files of earlier writes of
+    ``path`` whose writer is dead are removed first (``_remove_dead_temps``)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TMP_SUFFIX, dir=path.parent)
-    os.close(fd)
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _remove_dead_temps(path)
+        fd, tmp = tempfile.mkstemp(prefix=_temp_prefix(path.name), suffix=TMP_SUFFIX, dir=path.parent)
+        os.close(fd)
         yield Path(tmp)
         with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; the file gets what open() would give it
         os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
+    except BaseException as e:
+        if tmp is not None:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+        if isinstance(e, OSError) and e.errno is not None and e.strerror and \
+                (e.filename is None or _is_temp_of(Path(str(e.filename)).name, path.name)):
+            e.filename = str(path)  # h5py, np.save and f.write raise ENOSPC without a name
         raise
 
 
 TMP_SUFFIX = ".tmp"
+NAME_MAX = 255  # bytes in one file name (Linux, macOS)
+_HOST = hashlib.sha256(socket.gethostname().encode()).hexdigest()[:6]
+_NAME_ROOM = NAME_MAX - len("..-.") - 6 - 7 - 8 - len(TMP_SUFFIX)  # ".NAME.HOST-PID." + mkstemp's 8 letters
+STALE_AGE = 3600.0  # seconds: a temp file of an older dmc (no pid in its name) untouched this long is a dead one's
+_OWNER = re.compile(r"(?:([0-9a-f]{6})-(\d+)\.)?[a-z0-9_]{8}")
+
+
+def _temp_part(name: str) -> str:
+    """``name`` as it appears in its temp files' names: cut, with a hash of the whole, where the temp name
+    would pass ``NAME_MAX`` bytes (a 245-character run name's record, ``NAME.json``, would)."""
+    raw = name.encode()
+    if len(raw) <= _NAME_ROOM:
+        return name
+    return raw[:_NAME_ROOM - 9].decode(errors="ignore") + "~" + hashlib.sha256(raw).hexdigest()[:8]
+
+
+def _temp_prefix(name: str) -> str:
+    """``.NAME.HOST-PID.``: the temp file says whose it is, so a later write can tell a dead writer's."""
+    return f".{_temp_part(name)}.{_HOST}-{os.getpid()}."
+
+
+def _is_temp_of(entry: str, name: str) -> "re.Match | None":
+    head = f".{_temp_part(name)}."
+    if not (entry.startswith(head) and entry.endswith(TMP_SUFFIX)):
+        return None
+    return _OWNER.fullmatch(entry[len(head):-len(TMP_SUFFIX)])
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
+
+
+def _remove_dead_temps(path: Path) -> None:
+    """Delete the temp files a killed write of ``path`` left (``.NAME.HOST-PID.XXXXXXXX.tmp``), never a live one's.
+
+    Why by owner: two processes may write the same file at once (two runs making one dataset), so only a
+    temp file of this machine whose process is gone, or an older dmc's (no owner in its name) untouched for
+    ``STALE_AGE``, is removed; another machine's (a shared folder) is left to it."""
+    with os.scandir(path.parent) as entries:
+        for entry in entries:
+            m = _is_temp_of(entry.name, path.name)
+            if m is None or not entry.is_file(follow_symlinks=False):
+                continue
+            host, pid = m.groups()
+            if (host is None and time.time() - entry.stat().st_mtime > STALE_AGE) or \
+                    (host == _HOST and not _alive(int(pid))):
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(entry.path)
 
 
 def _umask() -> int:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -38,6 +39,7 @@ def register(sub) -> None:
 def run(args) -> int:
     from dmc.data import check_same_robot, load
     from dmc.data.load import dataset_location, dataset_sha256
+    from dmc.data.validate import check_pair
     from dmc.errors import DmcError
     from dmc.gap import SearchConfig, knn_scores, oracle_gap, oracle_metrics
     from dmc.gap.figures import save_figures
@@ -53,6 +55,8 @@ def run(args) -> int:
     source = load(args.source, domain=domain)
     target = load(args.target, domain=domain)
     check_same_robot(source, target, args.source, args.target)
+    for warning in check_pair(args.source, args.target, source, target):
+        print(f"warning: {warning}", file=sys.stderr, flush=True)
     inputs = {
         "source": {"path": str(args.source), "sha256": dataset_sha256(dataset_location(args.source)), "n": len(source)},
         "target": {"path": str(args.target), "sha256": dataset_sha256(dataset_location(args.target)), "n": len(target)},

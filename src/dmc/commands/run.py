@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 from dmc.commands import add_target_dir, non_negative_int, positive_int, print_json
 from dmc.errors import DmcError
 
@@ -70,15 +72,33 @@ def parse_seeds(text: str) -> list[int]:
     return seeds  # run_seeds rejects an empty or repeated list
 
 
+def _check_name_fits(name: str | None, publish) -> None:
+    """Refuse, before any work, a ``--name`` too long for a file name: the run folder ``<name>/`` and, with
+    ``--publish``, the record ``<name>.json`` are written only after training."""
+    from dmc.paths import NAME_MAX
+
+    limit = NAME_MAX - len(".json") if publish else NAME_MAX
+    if name is not None and len(name.encode()) > limit:
+        why = f" (with --publish the record is {name[:12]}....json)" if publish else ""
+        raise DmcError(f"--name: {len(name.encode())} bytes, longer than a file name may be{why}; give a name of "
+                       f"at most {limit} characters")
+
+
 def run_cmd(args) -> int:
     from dmc.experiments import run, run_seeds
     from dmc.experiments.pipeline import profile_with
 
+    _check_name_fits(args.name, args.publish)
     profile = profile_with(args.profile, args.set)  # the parser dx.run(..., overrides=) uses
     if args.print_config:
         print_json(resolved_config(args.algo, profile))
         return 0
     quiet = args.quiet or args.json
+    if args.source and args.target:  # the pipeline checks each file for its role; the pair is checked here
+        from dmc.data.validate import check_pair
+
+        for warning in check_pair(args.source, args.target):
+            print(f"[datasets] warning: {warning}", file=sys.stderr, flush=True)
     task = args.task
     if task is None:  # data with no simulator
         from dmc.experiments.tasks import data_task

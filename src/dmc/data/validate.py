@@ -75,7 +75,10 @@ def check_for_domain(data: Transitions, path: "str | os.PathLike | None", domain
         are clipped, so this may be intended; the count and the largest |a| are given);
       - it has fewer rows than ``batch_size`` (batches then repeat rows; sampling still works);
       - its ``metadata["physics"]`` is not ``domain``'s (a Minari dataset of a stock Gymnasium
-        environment is ``native``, the default domains ``mujoco210``: the same robot, other dynamics).
+        environment is ``native``, the default domains ``mujoco210``: the same robot, other dynamics);
+      - rows are both a terminal and a timeout (one of the two marks is wrong);
+      - with no ``metadata/domain``, its rows step like another robot of the same widths
+        (``_steps_like_another_robot``: HalfCheetah's file given for a Walker2d task).
     """
     d = get_domain(domain)
     if role not in ROLES:
@@ -115,6 +118,14 @@ def check_for_domain(data: Transitions, path: "str | os.PathLike | None", domain
         warnings.append(f"{name}: {role} data has {n} rows, fewer than one batch of {batch_size}; "
                         "batches will repeat rows")
 
+    both = (data.terminals > 0) & (data.timeouts > 0)
+    if both.any():
+        warnings.append(f"{name}: {int(both.sum())} of {n} {role} rows (the first is row {int(np.argmax(both))}) are "
+                        "both a terminal and a timeout; a terminal stops the value there, a timeout only ends the "
+                        "episode, so one of the two marks is wrong")
+    if made_in is None:  # the file does not say its robot, and the widths may be another's too
+        warnings += _steps_like_another_robot(data, name, role, d)
+
     low, high = action_bounds(d.name)
     a = data.actions
     outside = np.any((a < low - ACTION_TOLERANCE) | (a > high + ACTION_TOLERANCE), axis=1)
@@ -124,6 +135,52 @@ def check_for_domain(data: Transitions, path: "str | os.PathLike | None", domain
                         f"[{_fmt_bounds(low)}, {_fmt_bounds(high)}] (max |a| {float(np.abs(a).max()):.4g}); "
                         "D4RL data are clipped to the bounds, check this is intended")
     return warnings
+
+
+ROBOT_SAMPLE = 64  # rows stepped to tell two robots of the same widths apart (milliseconds)
+
+
+def _steps_like_another_robot(data: Transitions, name: str, role: str, d: Domain) -> list[str]:
+    """A warning where another robot has ``d``'s widths (Walker2d and HalfCheetah: 17 and 6) and the rows'
+    one-step error under it is less than a tenth of the error under ``d``: the data are that robot's.
+
+    Why the dynamics: the widths and a file without ``metadata/domain`` cannot tell the two robots apart, and
+    the error of the wrong robot is ~3.5 against ~1e-7 (own domain) or ~5e-2 (another shift)."""
+    from dmc.data.check import one_step_errors
+
+    others = [o for o in DOMAINS.values() if o.robot.name != d.robot.name and o.shift == "source"
+              and o.physics == d.physics and (o.obs_dim, o.action_dim) == (d.obs_dim, d.action_dim)]
+    if not others:
+        return []
+    index = np.unique(np.linspace(0, len(data) - 1, ROBOT_SAMPLE).astype(int))
+    own = float(np.median(one_step_errors(data, d, index)))
+    warnings = []
+    for other in others:
+        err = float(np.median(one_step_errors(data, other, index)))
+        if err < 0.1 * own:
+            warnings.append(f"{name}: the {role} rows step like {other.robot.name}, not {d.robot.name} (median "
+                            f"one-step error {err:.2g} under {other.name}, {own:.2g} under {d.name}): "
+                            f"{other.robot.name}'s data for a {d.robot.name} task?")
+    return warnings
+
+
+def check_pair(source_path, target_path, source: "Transitions | None" = None,
+               target: "Transitions | None" = None) -> list[str]:
+    """Warnings for a source and a target that are one dataset: the same file (a link or a hard link too)
+    or, where the data are given, the same rows. Why only a warning: a run on one dataset as both is a
+    sanity check someone may mean, but a slip of ``--target`` gives a gap of zero and a plausible record."""
+    s, t = _name(source, source_path), _name(target, target_path)
+    try:
+        same = source_path is not None and target_path is not None and os.path.samefile(source_path, target_path)
+    except (OSError, TypeError):  # not a file (minari:ID), or missing: the loaders say so
+        same = False
+    if same:
+        return [f"{t}: the target is the same file as the source {s}; the two domains' data are one dataset"]
+    if source is not None and target is not None and len(source) == len(target) and \
+            all(np.array_equal(getattr(source, k), getattr(target, k)) for k in ("observations", "actions",
+                                                                                   "next_observations")):
+        return [f"{t}: the target has the same rows as the source {s}; the two domains' data are one dataset"]
+    return []
 
 
 def check_same_robot(source: Transitions, target: Transitions, source_path=None, target_path=None) -> None:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -104,9 +106,28 @@ def domain_xml_path(domain: "str | Domain") -> Path:
     return path
 
 
+@functools.lru_cache(maxsize=None)
+def no_mujoco_log_file() -> None:
+    """Keep MuJoCo from writing ``MUJOCO_LOG.TXT`` into the current folder.
+
+    Why: compiling HalfCheetah's and Walker2d's XML warns (``settotalmass`` is deprecated), and MuJoCo's
+    default handler appends each warning to that file wherever the user stands; the warning still goes to
+    stderr. A log file or a warning handler the user set is left as it is."""
+    import mujoco
+
+    if hasattr(mujoco, "MjLogConfig"):  # MuJoCo 4: the default handler's settings
+        config = mujoco.MjLogConfig.get()
+        if config.logto_file and config.logfile == "MUJOCO_LOG.TXT":
+            config.logto_file = False
+            config.set()
+    elif mujoco.get_mju_user_warning() is None:  # older MuJoCo: a handler replaces the default one
+        mujoco.set_mju_user_warning(lambda msg: print(f"WARNING: {msg}", file=sys.stderr, flush=True))
+
+
 def make_env(domain: "str | Domain", max_episode_steps: int = 1000, **kwargs) -> gym.Env:
     """A Gymnasium v5 env for ``domain`` (e.g. ``"hopper-gravity"``) with a 1000-step time limit."""
     d = get_domain(domain)
+    no_mujoco_log_file()
     xml = str(domain_xml_path(d)) if (d.gravity or d.joint_ranges or d.physics != "native") else d.robot.xml_file
     args = {**d.robot.gym_kwargs, **kwargs}
     return gym.make(d.robot.gym_id, xml_file=xml, max_episode_steps=max_episode_steps, **args)

@@ -151,6 +151,8 @@ def _curve_problem(curve) -> str | None:
                 return f"curve[{i}].{k} missing"
             if (p := _number_problem(row[k], f"curve[{i}].{k}")) is not None:
                 return p
+        if i and row["step"] <= curve[i - 1]["step"]:  # a curve dmc writes has increasing steps
+            return f"curve[{i}].step ({row['step']:g}) is not after curve[{i - 1}].step ({curve[i - 1]['step']:g})"
     return None
 
 
@@ -1225,8 +1227,16 @@ def _html(tables, estimators, failed, runs, figures, out: Path, comparison=(), s
 # ---- figures and the whole report ------------------------------------------------------------------
 
 
+SLUG_MAX = 200  # a figure's file name is its slug and a suffix ("-curves.png"): within one name's 255 bytes
+
+
 def _slug(*parts) -> str:
-    return re.sub(r"[^A-Za-z0-9._-]+", "_", "-".join(map(str, parts)))
+    """The parts as a file name; a long one (a 300-character task) is cut and keeps a hash of the whole, so
+    one long name in a record neither fails the report nor shares a figure with another."""
+    slug = re.sub(r"[^A-Za-z0-9._-]+", "_", "-".join(map(str, parts)))
+    if len(slug) > SLUG_MAX:
+        slug = slug[:SLUG_MAX - 9] + "~" + hashlib.sha256(slug.encode()).hexdigest()[:8]
+    return slug
 
 
 def _figure_jobs(runs, estimators, tables, figdir: Path, aggs=()) -> list[tuple]:

@@ -106,10 +106,10 @@ def run_folder(out: Path, manifest: dict):
     try:
         with folder_lock(out, wait=False):
             _check(out, manifest)
-            if not (out / MANIFEST).exists():
-                write_text_atomic(out / MANIFEST, json.dumps(manifest, indent=2, sort_keys=True, default=str))
-            remove_stale_temps(out)
-            try:
+            try:  # a manifest that cannot be written (a full disk) leaves no folder behind either
+                if not (out / MANIFEST).exists():
+                    write_text_atomic(out / MANIFEST, json.dumps(manifest, indent=2, sort_keys=True, default=str))
+                remove_stale_temps(out)
                 yield out
             except BaseException:
                 if created and not (out / "checkpoint.msgpack").exists() and not (out / "result.json").exists():
