@@ -87,6 +87,24 @@ def plausibility(data, domain, std, rows):
     return float(np.median(err)), float(np.median(np.abs(rew - data.rewards[rows])))
 
 
+def scored_inputs(args):
+    """The domain, source, target, k-NN result and the scores a model is trained on (``--scores``'s, else
+    the k-NN result's): the inputs of this report and of ``guidance_grid.py``."""
+    from dmc.data import load
+    from dmc.domains import get_domain
+    from dmc.gap import knn_scores  # imported late: dmc.gap is a separate stage
+
+    d = get_domain(args.domain)
+    source, target = load(args.source, domain=d), load(args.target, domain=d)
+    res = knn_scores(source, target, k=args.k, quiet=args.quiet)
+    scores = res.scores
+    if args.scores:
+        scores = np.load(args.scores, allow_pickle=False)
+        if scores.shape != (len(source),):
+            sys.exit(f"--scores {args.scores}: shape {scores.shape}, expected ({len(source)},) for {args.source}")
+    return d, source, target, res, scores
+
+
 def print_report(report: dict) -> None:
     """The report's tables in Markdown."""
     from fall_report import BINS
@@ -130,24 +148,15 @@ def main(argv=None) -> int:
     ap.add_argument("--json", help="write the report here too")
     args = ap.parse_args(argv)
 
-    from dmc.data import load
     from dmc.diffusion import fit, generate, get_profile
     from dmc.diffusion.profiles import parse_overrides
-    from dmc.domains import get_domain
-    from dmc.gap import knn_scores  # imported late: dmc.gap is a separate stage
     from dmc.gap.knn import source_standardizer
     from dmc.gap.oracle import oracle_gap
     from dmc.paths import file_sha256, write_text_atomic
 
-    d = get_domain(args.domain)
-    source, target = load(args.source, domain=d), load(args.target, domain=d)
     t0 = time.time()
-    res = knn_scores(source, target, k=args.k, quiet=args.quiet)
-    scores, rho_min = res.scores, float(res.rho.min())
-    if args.scores:
-        scores = np.load(args.scores, allow_pickle=False)
-        if scores.shape != (len(source),):
-            sys.exit(f"--scores {args.scores}: shape {scores.shape}, expected ({len(source)},) for {args.source}")
+    d, source, target, res, scores = scored_inputs(args)
+    rho_min = float(res.rho.min())
     stats = source_standardizer(source.sas())
     profile = get_profile(args.profile, **parse_overrides(args.set))
     model = fit(source, scores, profile, seed=args.seed, checkpoint=args.checkpoint, quiet=args.quiet)

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from diffusion_gap_report import rescore  # noqa: E402
+from diffusion_gap_report import rescore, scored_inputs  # noqa: E402
 
 # (w, κ, Heun steps): the w sweep at the profile's κ and steps, κ = 80, and the sampler's steps
 DEFAULT_GRID = ([(w, 90.0, None) for w in (0.0, 0.5, 1.2, 2.0, 4.0)] + [(1.2, 80.0, None), (4.0, 80.0, None)]
@@ -40,17 +40,10 @@ DEFAULT_GRID = ([(w, 90.0, None) for w in (0.0, 0.5, 1.2, 2.0, 4.0)] + [(1.2, 80
 
 def one_step_errors(data, domain, std, rows) -> tuple[np.ndarray, np.ndarray]:
     """‖(f_domain(s, a) − s') / std‖ and |r − r_sim| per row of ``rows``."""
-    from dmc.domains import Simulator
+    from dmc.data.check import simulate
 
-    sim = Simulator(domain)
-    try:
-        qpos = None if data.qpos is None else data.qpos[rows]
-        qvel = None if data.qvel is None else data.qvel[rows]
-        nxt, rew, _ = sim.one_step(data.observations[rows], data.actions[rows], qpos, qvel)
-    finally:
-        sim.close()
-    return (np.linalg.norm((nxt - data.next_observations[rows]) / std, axis=1),
-            np.abs(rew - data.rewards[rows]))
+    nxt, rew = simulate(data, domain, rows)
+    return np.linalg.norm((nxt - data.next_observations[rows]) / std, axis=1), np.abs(rew - data.rewards[rows])
 
 
 def kept_share(real_scores, synth_scores, synth_share: float, xi: float = 0.5, batch: int = 256,
@@ -98,11 +91,8 @@ def main(argv=None) -> int:
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
 
-    from dmc.data import load
     from dmc.diffusion import fit, generate, get_profile
     from dmc.diffusion.profiles import parse_overrides
-    from dmc.domains import get_domain
-    from dmc.gap import knn_scores
     from dmc.gap.knn import source_standardizer
     from dmc.paths import file_sha256, write_text_atomic
 
@@ -112,14 +102,8 @@ def main(argv=None) -> int:
             grid = [(float(w), float(k), int(s) or None) for w, k, s in (g.split(":") for g in args.grid.split(","))]
         except ValueError:
             sys.exit(f"--grid {args.grid!r}: expected w:kappa:steps,... e.g. 0:90:0,1.2:90:32")
-    d = get_domain(args.domain)
-    source, target = load(args.source, domain=d), load(args.target, domain=d)
-    res = knn_scores(source, target, k=args.k, quiet=args.quiet)
-    scores, rho_min = res.scores, float(res.rho.min())
-    if args.scores:
-        scores = np.load(args.scores, allow_pickle=False)
-        if scores.shape != (len(source),):
-            sys.exit(f"--scores {args.scores}: shape {scores.shape}, expected ({len(source)},) for {args.source}")
+    d, source, target, res, scores = scored_inputs(args)
+    rho_min = float(res.rho.min())
     stats = source_standardizer(source.sas())
     profile = get_profile(args.profile, **parse_overrides(args.set))
     existed = Path(args.checkpoint).exists()

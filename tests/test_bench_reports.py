@@ -90,3 +90,44 @@ def test_d4rl_stats_episodes_counts_ends_and_returns():
     out = r.episodes(data)
     assert out["episodes"] == 2 and out["mean_length"] == 5
     assert out["return_mean"] == pytest.approx((10 + 35) / 2)
+
+
+def test_the_learners_filter_keeps_what_scores_highest():
+    import guidance_grid
+
+    real = np.linspace(0.0, 1.0, 1000)
+    high = guidance_grid.kept_share(real, np.full(100, 2.0), synth_share=0.5)
+    low = guidance_grid.kept_share(real, np.full(100, -1.0), synth_share=0.5)
+    assert high == {"synthetic_kept": 1.0, "kept_synthetic_share": 1.0}  # the top half is all synthetic
+    assert low["synthetic_kept"] == 0.0
+    mid = guidance_grid.kept_share(real, np.full(100, 0.5), synth_share=0.25)
+    assert 0.0 < mid["synthetic_kept"] < 1.0 and 0.0 < mid["kept_synthetic_share"] < 0.5
+
+
+def test_the_guidance_grid_measures_every_point_on_the_sources_scale(tmp_path):
+    """A tiny end-to-end grid: real source rows are consistent in their own simulator (error ~0) and
+    not in the target's; every point's record says its w, κ and Heun steps; the figure is drawn."""
+    import json
+
+    import guidance_grid
+    import guidance_figure
+
+    from dmc.behavior import random_policy, rollout
+    from dmc.data import write_npz
+
+    write_npz(rollout("hopper-source", random_policy(3), size=600, seed=0), tmp_path / "s.npz")
+    write_npz(rollout("hopper-gravity", random_policy(3), size=300, seed=1), tmp_path / "t.npz")
+    out = tmp_path / "grid.json"
+    sets = [x for kv in ("width=16", "blocks=1", "train_steps=20", "steps_per_call=10", "sample_batch=64")
+            for x in ("--set", kv)]
+    assert guidance_grid.main(["--source", str(tmp_path / "s.npz"), "--target", str(tmp_path / "t.npz"),
+                               "--domain", "hopper-gravity", "--task", "tiny", *sets, "--samples", "64",
+                               "--eval", "16", "--checkpoint", str(tmp_path / "m" / "model.msgpack"),
+                               "--grid", "0:90:0,1.2:80:4", "--json", str(out), "--quiet"]) == 0
+    rec = json.loads(out.read_text())
+    assert [(g["guidance"], g["kappa"], g["sample_steps"]) for g in rec["grid"]] == [(0.0, 90.0, 32), (1.2, 80.0, 4)]  # cpu: Heun 32
+    src = rec["sets"]["source"]
+    assert src["source_one_step_error"]["median"] < 1e-3 < src["oracle_gap"]["median"]
+    assert all(np.isfinite(g["oracle_gap"]["median"]) and g["n"] == 64 for g in rec["grid"])
+    guidance_figure.main([str(out), "--png", str(tmp_path / "g.png")])
+    assert (tmp_path / "g.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -15,16 +15,21 @@ from dmc.domains import Domain, Simulator, get_domain
 from dmc.errors import DmcError
 
 
-def one_step_errors(data: Transitions, domain: "str | Domain", index: np.ndarray) -> np.ndarray:
-    """Per-transition mean absolute error |sim(s, a) - s'| under ``domain``."""
+def simulate(data: Transitions, domain: "str | Domain", index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """s' and r of ``domain``'s simulator from the rows ``index`` of ``data`` (their qpos/qvel where kept)."""
     sim = Simulator(domain)
     try:
         qpos = None if data.qpos is None else data.qpos[index]
         qvel = None if data.qvel is None else data.qvel[index]
-        pred, _, _ = sim.one_step(data.observations[index], data.actions[index], qpos, qvel)
+        pred, rew, _ = sim.one_step(data.observations[index], data.actions[index], qpos, qvel)
     finally:
         sim.close()
-    return np.abs(pred - data.next_observations[index]).mean(axis=1)
+    return pred, rew
+
+
+def one_step_errors(data: Transitions, domain: "str | Domain", index: np.ndarray) -> np.ndarray:
+    """Per-transition mean absolute error |sim(s, a) - s'| under ``domain``."""
+    return np.abs(simulate(data, domain, index)[0] - data.next_observations[index]).mean(axis=1)
 
 
 def fidelity(data: Transitions, domain: "str | Domain", sample: int | None = 5000, seed: int = 0) -> dict:
