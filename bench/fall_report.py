@@ -33,10 +33,9 @@ def load_actor(run: Path, action_dim: int):
     if rec.exists():
         hidden = tuple(json.loads(rec.read_text())["budgets"].get("hidden", hidden))
     from dmc import checkpoint
-    from dmc.train.loop import TRAIN_FORMAT
+    from dmc.train.checkpoint import TRAIN_FORMAT
 
-    blob = checkpoint.read(run / "checkpoint.msgpack", TRAIN_FORMAT, "training checkpoint",
-                           legacy=lambda r: "state" in r)  # an older dmc's bare checkpoint reads too
+    blob = checkpoint.read(run / "checkpoint.msgpack", TRAIN_FORMAT, "training checkpoint")
     params = blob["state"]["actor"]["params"]
     net = GaussianActor(action_dim, hidden)
     f = jax.jit(lambda o: net.apply(params, o)[0])

@@ -80,21 +80,21 @@ def test_resume_gives_identical_parameters(tmp_path):
     full = run("full")
     run("resumed", n=100)  # "killed" after the first checkpoint ...
     resumed = run("resumed")  # ... and the same command run again
-    leaves_a = jax.tree.leaves(full["state"])
-    leaves_b = jax.tree.leaves(resumed["state"])
+    leaves_a = jax.tree.leaves(full.state)
+    leaves_b = jax.tree.leaves(resumed.state)
     assert len(leaves_a) == len(leaves_b)
     for a, b in zip(leaves_a, leaves_b):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    assert [r["normalized"] for r in full["curve"]] == [r["normalized"] for r in resumed["curve"]]
-    assert len(resumed["curve"]) == 3
+    assert [r["normalized"] for r in full.curve] == [r["normalized"] for r in resumed.curve]
+    assert len(resumed.curve) == 3
 
 
-def test_a_checkpoint_in_the_older_dict_layout_resumes_into_the_typed_state(tmp_path):
-    """Learner states were string-keyed dicts that left "prior" out without a prior; the typed state
-    writes the same field names, and such an older checkpoint resumes bitwise."""
+def test_a_checkpoint_of_another_layout_is_said_and_training_starts_over(tmp_path, capsys):
+    """The typed state writes every field, "prior" too when there is none; a checkpoint without one
+    (the older dict layout) is not resumed: it is said, and the run trains from step 0 to the same state."""
     from dmc import checkpoint
     from dmc.agents import IQLState
-    from dmc.train.loop import TRAIN_FORMAT
+    from dmc.train.checkpoint import TRAIN_FORMAT
 
     src = rollout("hopper-source", random_policy(3), size=1500, seed=0)
     tar = _dataset("hopper-gravity", 400, seed=2, noise=0.1)
@@ -112,11 +112,13 @@ def test_a_checkpoint_in_the_older_dict_layout_resumes_into_the_typed_state(tmp_
     ckpt = tmp_path / "old" / "checkpoint.msgpack"
     blob = checkpoint.read(ckpt, TRAIN_FORMAT, "test")
     assert set(blob["state"]) == {"key", "step", "actor", "q", "q_target", "v", "prior"}
-    blob["state"].pop("prior")  # what an older dmc wrote
+    blob["state"].pop("prior")  # the older dict layout
     checkpoint.write(ckpt, blob, TRAIN_FORMAT)
-    resumed = run("old", 300)
-    assert isinstance(resumed["state"], IQLState) and resumed["state"].prior is None
-    for a, b in zip(jax.tree.leaves(full["state"]), jax.tree.leaves(resumed["state"]), strict=True):
+    capsys.readouterr()
+    again = run("old", 300)
+    assert "starting the training over from step 0" in capsys.readouterr().err
+    assert isinstance(again.state, IQLState) and again.state.prior is None and again.resumed_at == 0
+    for a, b in zip(jax.tree.leaves(full.state), jax.tree.leaves(again.state), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
@@ -137,10 +139,10 @@ def _seed_setups(n_seeds: int, steps: int = 200):
 def test_the_behaviour_prior_is_kept_once_beside_the_checkpoint_and_a_resume_uses_it(tmp_path):
     """The constant CVAE prior is half a DmC state: it goes to prior.msgpack once (not into every
     checkpoint), and a resume, also one whose prior stage was made again in other bytes, trains on
-    bitwise as an uninterrupted run; an older checkpoint with its prior inline still resumes."""
+    bitwise as an uninterrupted run; a checkpoint with its prior inline (an older layout) is refused."""
     from dmc import checkpoint
     from dmc.errors import DmcError
-    from dmc.train.loop import PRIOR_FILE, TRAIN_FORMAT, _load
+    from dmc.train.checkpoint import PRIOR_FILE, TRAIN_FORMAT, load
 
     src, tar, states, scores, update = _seed_setups(2, steps=300)
     state, other = states[0], states[1]  # other: the same learner with another seed's prior
@@ -164,24 +166,24 @@ def test_the_behaviour_prior_is_kept_once_beside_the_checkpoint_and_a_resume_use
     # stopped at 100 steps; the prior file is written at the first checkpoint and not rewritten after
     run("cut", 100)
     written = (tmp_path / "cut" / PRIOR_FILE).stat().st_mtime_ns
-    same(run("cut", 300)["state"], full["state"])
+    same(run("cut", 300).state, full.state)
     assert (tmp_path / "cut" / PRIOR_FILE).stat().st_mtime_ns == written
     # resumed where the prior stage came out different: the run goes on with the prior it started with
     run("moved", 100)
-    same(run("moved", 300, start=other)["state"], full["state"])
+    same(run("moved", 300, start=other).state, full.state)
     # ... which it cannot do without its prior file: an error that names the file
     run("lost", 100)
     (tmp_path / "lost" / PRIOR_FILE).unlink()
     with pytest.raises(DmcError, match=PRIOR_FILE):
-        _load(tmp_path / "lost" / "checkpoint.msgpack", other, vmapped=False)
-    # an older dmc's checkpoint, the prior inline, resumes as before
+        load(tmp_path / "lost" / "checkpoint.msgpack", other, vmapped=False)
+    # the older layout, the prior inline, is not a checkpoint this loop resumes
     run("old", 100)
     ckpt = tmp_path / "old" / "checkpoint.msgpack"
     blob = checkpoint.read(ckpt, TRAIN_FORMAT, "test")
     blob["state"]["prior"] = prior_file
     checkpoint.write(ckpt, blob, TRAIN_FORMAT)
-    (tmp_path / "old" / PRIOR_FILE).unlink()
-    same(run("old", 300, start=other)["state"], full["state"])
+    with pytest.raises(DmcError, match="unreadable checkpoint"):
+        load(ckpt, other, vmapped=False)
 
 
 def test_vmapped_seeds_match_separate_runs(tmp_path):
@@ -195,11 +197,11 @@ def test_vmapped_seeds_match_separate_runs(tmp_path):
     for i in range(2):
         alone = train_offline(states[i], update, src, scores[i], tar, "hopper-gravity", Treatment("dmc"), tcfg,
                               tmp_path / f"alone{i}", quiet=True)
-        for a, b in zip(jax.tree.leaves(alone["state"]), jax.tree.leaves(together[i]["state"])):
+        for a, b in zip(jax.tree.leaves(alone.state), jax.tree.leaves(together[i].state)):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)
-        assert [r["step"] for r in together[i]["curve"]] == [100, 200]
+        assert [r["step"] for r in together[i].curve] == [100, 200]
     # the seeds really are different runs (own init, prior and scores), not one run copied
-    a0, a1 = (np.asarray(jax.tree.leaves(t["state"].actor.params)[0]) for t in together)
+    a0, a1 = (np.asarray(jax.tree.leaves(t.state.actor.params)[0]) for t in together)
     assert not np.allclose(a0, a1)
 
 
@@ -217,9 +219,9 @@ def test_vmapped_seeds_resume_bitwise(tmp_path):
     go("resumed", 100)  # stopped after the first shared checkpoint ...
     resumed = go("resumed", 200)  # ... and run again
     for f, r in zip(full, resumed):
-        for a, b in zip(jax.tree.leaves(f["state"]), jax.tree.leaves(r["state"])):
+        for a, b in zip(jax.tree.leaves(f.state), jax.tree.leaves(r.state)):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-        assert [x["normalized"] for x in f["curve"]] == [x["normalized"] for x in r["curve"]]
+        assert [x["normalized"] for x in f.curve] == [x["normalized"] for x in r.curve]
 
 
 def test_seed_arrays_share_equal_data_and_stack_the_rest():

@@ -56,7 +56,7 @@ def test_every_writer_uses_it():
     from importlib import import_module
 
     for name in ("dmc.behavior.sac", "dmc.diffusion.generate", "dmc.diffusion.train", "dmc.experiments.pipeline",
-                 "dmc.train.loop"):
+                 "dmc.train.checkpoint"):
         module = import_module(name)
         src = inspect.getsource(module)
         assert "checkpoint.write(" in src and "msgpack_serialize" not in src, name

@@ -117,7 +117,9 @@ def test_the_synthetic_share_follows_the_official_buffer_whatever_the_sample_cou
 def test_dmc_robust_is_dmc_plus_the_stated_switches():
     dmc, robust, upsample = get_algo("dmc"), get_algo("dmc-robust"), get_algo("dmc-upsample-target")
     differs = {f.name for f in dataclasses.fields(dmc) if getattr(dmc, f.name) != getattr(robust, f.name)}
-    assert differs == {"name", "description", "guidance", "diffusion_data", "cvae_steps_max", "profile_fixed"}
+    # beyond what reports print (DmC's display name and paper column), the stated switches
+    assert differs - {"display", "paper_column"} == {"name", "description", "guidance", "diffusion_data",
+                                                    "cvae_steps_max", "profile_fixed"}
     assert (robust.guidance, robust.diffusion_data, robust.cvae_steps_max) == (0.0, "target", 10_000)
     assert robust.profile_fixed == ROBUST_SWITCHES
     # the structure is dmc-upsample-target's: the variant the protocol's criterion chose

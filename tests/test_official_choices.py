@@ -109,9 +109,9 @@ def test_learner_switches_are_validated_and_reachable_by_set():
     o = parse_run_overrides(["actor_loss=mse", "actor_log_std=param", "prior_form=elbo", "drop_filtered=false",
                              "synthetic_rule=uniform", "td_norm=joint", "prior_samples=3"])
     p = get_run_profile("cpu", **o)
-    assert p.name.startswith("cpu+") and p.iql_fields() == {"actor_loss": "mse", "actor_log_std": "param",
-                                                            "prior": "elbo", "prior_samples": 3,
-                                                            "td_norm": "joint", "prior_states": "all"}
+    assert p.name.startswith("cpu+") and p.learner_settings(0.1) == {
+        "hidden": (256, 256), "steps": 60_000, "cvae_lambda": 0.1, "policy_lambda": 0.1, "actor_loss": "mse",
+        "actor_log_std": "param", "prior": "elbo", "prior_samples": 3, "td_norm": "joint", "prior_states": "all"}
     assert p.synthetic_share(1_000_000) is None and not p.drop_filtered
     with pytest.raises(DmcError, match="synthetic_rule"):
         get_run_profile("demo", synthetic_rule="half")

@@ -62,11 +62,13 @@ def test_a_wrong_learner_key_exits_2_naming_it(capsys):
 
 
 def test_a_learner_knob_reaches_the_learner_and_the_record(files, tmp_path, monkeypatch):  # noqa: F811
+    import dataclasses
+
     import dmc.agents.learners as learners
     import dmc.experiments.pipeline as pipeline
 
     seen = {}
-    real_update, real_train = learners.make_update, pipeline.train_offline
+    real_update, real_train = learners.LEARNERS["iql"].update, pipeline.train_offline
 
     def spy_update(cfg, *a, **kw):
         seen["cfg"] = cfg
@@ -76,7 +78,7 @@ def test_a_learner_knob_reaches_the_learner_and_the_record(files, tmp_path, monk
         seen["train"] = a[7]  # train_offline(state, update, source, scores, target, domain, treatment, cfg, ...)
         return real_train(*a, **kw)
 
-    monkeypatch.setattr(learners, "make_update", spy_update)
+    monkeypatch.setitem(learners.LEARNERS, "iql", dataclasses.replace(learners.LEARNERS["iql"], update=spy_update))
     monkeypatch.setattr(pipeline, "train_offline", spy_train)
     src, tar = files
     p = get_run_profile("demo", **{**TINY, "iql_steps": 100, "eval_every": 100, "eval_episodes": 1},

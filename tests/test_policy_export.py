@@ -46,11 +46,11 @@ def done(random_policy_files, profile, tmp_path_factory):
 def _checkpoint_state(folder, rec):
     """The run's final learner state and its best actor, restored from its checkpoint."""
     from dmc.agents import make_learner
-    from dmc.train.loop import _load
+    from dmc.train.checkpoint import load
 
     template, _ = make_learner("iql", jax.random.PRNGKey(0), 11, 3, hidden=TINY["hidden"], steps=TINY["iql_steps"],
                                cvae_lambda=rec["cvae_lambda"])
-    state, curves, best = _load(folder / "checkpoint.msgpack", template, vmapped=False)
+    state, curves, best = load(folder / "checkpoint.msgpack", template, vmapped=False)
     return state, curves[0], best[0]
 
 
@@ -254,14 +254,14 @@ def test_the_loop_keeps_each_seeds_best_actor_across_a_resume(random_policy_file
     def same(a, b):
         return all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
 
-    assert first[0]["best_step"] == second[0]["best_step"] == 200
-    assert same(first[0]["best_actor"], first[0]["state"].actor.params)  # the actor evaluated at step 200
-    assert same(second[0]["best_actor"], first[0]["state"].actor.params)
-    assert not same(second[0]["best_actor"], second[0]["state"].actor.params)
+    assert first[0].best_step == second[0].best_step == 200
+    assert same(first[0].best_actor, first[0].state.actor.params)  # the actor evaluated at step 200
+    assert same(second[0].best_actor, first[0].state.actor.params)
+    assert not same(second[0].best_actor, second[0].state.actor.params)
     if n == 2:
-        assert first[1]["best_step"] == second[1]["best_step"] == 100
-        assert not same(first[1]["best_actor"], first[1]["state"].actor.params)
-        assert same(second[1]["best_actor"], first[1]["best_actor"])
+        assert first[1].best_step == second[1].best_step == 100
+        assert not same(first[1].best_actor, first[1].state.actor.params)
+        assert same(second[1].best_actor, first[1].best_actor)
 
 
 def test_a_resumed_run_says_where_it_resumed_and_its_clock_spans_both_processes(random_policy_files, tmp_path,
@@ -283,8 +283,8 @@ def test_a_resumed_run_says_where_it_resumed_and_its_clock_spans_both_processes(
     args = (state, update, src, np.ones(len(src), np.float32), tar, "hopper-gravity", Treatment("uniform"))
     first = train_offline(*args, TrainConfig(steps=200, eval_every=100, eval_episodes=1), tmp_path, quiet=True)
     second = train_offline(*args, TrainConfig(steps=300, eval_every=100, eval_episodes=1), tmp_path, quiet=True)
-    assert first["resumed_at"] == 0 and second["resumed_at"] == 200
-    assert [r["seconds"] for r in second["curve"]] == [10.0, 20.0, 27.0]
+    assert first.resumed_at == 0 and second.resumed_at == 200
+    assert [r["seconds"] for r in second.curve] == [10.0, 20.0, 27.0]
 
 
 def _rewrite_payload(ckpt, change) -> None:
@@ -311,21 +311,13 @@ def test_a_rerun_resumes_from_the_checkpoint_and_exports_identical_files(done, r
     assert again["curve"] == rec["curve"]
     assert {name: (copy / name).read_bytes() for name in EXPORTS} == before
 
-    # a checkpoint of an older dmc (no best actors) resumes with no best actor: only the final one is exported
+    # a checkpoint without its best actors (an older layout) is not resumed: the run trains again from
+    # step 0 and exports the same files
     _rewrite_payload(copy / "checkpoint.msgpack", lambda p: {k: v for k, v in p.items() if k != "best"})
     capsys.readouterr()
     _run(random_policy_files, profile, tmp_path / "runs")
-    assert "holds no best-evaluated actor" in capsys.readouterr().err
-    from safetensors.numpy import load, load_file
-
-    final = load_file(str(copy / POLICY_FILE))  # the same tensors (its embedded card now says: no best file)
-    assert final.keys() == load(before[POLICY_FILE]).keys()
-    assert all(np.array_equal(v, load(before[POLICY_FILE])[k]) for k, v in final.items())
-    assert not (copy / BEST_FILE).exists()
-    old = json.loads((copy / CARD_FILE).read_text())
-    assert old["best"]["file"] is None and old["best"]["step"] == card["best"]["step"] and "note" in old["best"]
-    with pytest.raises(DmcError, match="no policy_best.safetensors"):
-        dmc.load_policy(copy, best=True)
+    assert "starting the training over from step 0" in capsys.readouterr().err
+    assert {name: (copy / name).read_bytes() for name in EXPORTS} == before
 
 
 def test_each_vmapped_seed_exports_into_its_own_folder(random_policy_files, profile, tmp_path, capsys):

@@ -62,12 +62,12 @@ def test_losses_every_log_every_steps_change_no_number(random_policy_files, tmp_
     for t in trackers:
         t.close()
     for a, b in zip(plain, logged):
-        assert all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a["state"]), jax.tree.leaves(b["state"])))
-        assert [{k: v for k, v in r.items() if k != "seconds"} for r in a["curve"]] == \
-               [{k: v for k, v in r.items() if k != "seconds"} for r in b["curve"]]
+        assert all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a.state), jax.tree.leaves(b.state)))
+        assert [{k: v for k, v in r.items() if k != "seconds"} for r in a.curve] == \
+               [{k: v for k, v in r.items() if k != "seconds"} for r in b.curve]
     for i in range(n):
         assert [s for s, _ in points[i]] == list(range(50, 401, 50))
-        row = logged[i]["curve"][0]  # the first chunk, steps 1-200: the mean of its 4 segments
+        row = logged[i].curve[0]  # the first chunk, steps 1-200: the mean of its 4 segments
         for key, value in points[i][0][1].items():
             assert np.mean([p[key] for _, p in points[i][:4]]) == pytest.approx(row[key], rel=1e-5, abs=1e-6)
         tb = scalars(tmp_path / f"run{i}" / "tb")

@@ -4,8 +4,7 @@ What the training loop and the evaluation read of every learner (its PRNG key, s
 the base class, so the loop needs no knowledge of a learner's other parts. A field that is None
 (no behaviour prior, no discriminator) is an empty subtree: states of several seeds still stack
 and vmap as one. ``serialization.to_state_dict`` gives the same field-name dict the learners'
-string-keyed states had, so training checkpoints keep their layout; ``upgrade_state_dict`` reads
-those of an older dmc, which left a None field out.
+string-keyed states had, so training checkpoints keep their layout.
 """
 
 from __future__ import annotations
@@ -49,13 +48,3 @@ class BOSAState(LearnerState):
 def fields_of(state: LearnerState) -> dict:
     """The state's fields by name (to build a subclass's state from it)."""
     return {f.name: getattr(state, f.name) for f in dataclasses.fields(state)}
-
-
-def upgrade_state_dict(template: LearnerState, raw: dict) -> dict:
-    """A checkpoint's state dict with the fields an older dmc left out because they were None (its
-    dict states had no "prior" key without a prior) put back as None, where ``template`` has them None."""
-    if not isinstance(raw, dict):
-        return raw
-    missing = {f.name: None for f in dataclasses.fields(template)
-               if f.name not in raw and getattr(template, f.name) is None}
-    return {**raw, **missing}

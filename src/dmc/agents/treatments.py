@@ -2,7 +2,7 @@
 
 A treatment takes a sampled source batch (a dict with obs, act, rew, nxt, done and the per-sample
 score ``w`` from the algorithm's gap estimator) and returns it with TD weights ``omega`` (Eq. 10),
-and may change its rewards. Every algorithm's treatment is here, one branch each:
+and may change its rewards. Every algorithm's treatment is a row of ``KINDS``:
 
   kind         w is                                   omega / reward
   uniform      (unused)                               omega = 1                              (IQL)
@@ -28,12 +28,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
 
-KINDS = ("uniform", "dmc", "dmc-filter", "dara", "igdf", "otdf", "bosa")
-DROPPABLE = ("dmc", "dmc-filter", "otdf")  # the kinds whose official code selects rows before every loss
 BOSA_THRESHOLD = math.log(0.01)
 
 
@@ -43,6 +42,60 @@ def keep_top(w, frac: float):
     k = max(1, int(n * frac))
     cut = jnp.sort(w)[n - k]
     return (w >= cut).astype(w.dtype)
+
+
+def _ones(t: "Treatment", w):
+    return jnp.ones_like(w)
+
+
+def _dmc_keep(t: "Treatment", w):
+    cut = t.threshold if t.threshold is not None else jnp.quantile(w, t.xi)
+    return (w >= cut).astype(w.dtype)
+
+
+def _dmc(t: "Treatment", w):
+    return w * _dmc_keep(t, w)  # omega(s, a, s') = w_k 1(w_k >= w_{k,xi%}) (Eq. 10)
+
+
+def _igdf(t: "Treatment", w):
+    return t.alpha * w * keep_top(w, 1.0 - t.xi)  # alpha h 1(h > h_xi%) (IGDF's L_Q)
+
+
+def _otdf(t: "Treatment", w):
+    lo, hi = w.min(), w.max()
+    d_hat = (w - hi) / jnp.maximum(hi - lo, 1e-8)  # per-batch min-max to [-1, 0], as OTDF's code
+    return jnp.exp(d_hat) * keep_top(w, 1.0 - t.xi)
+
+
+def _bosa(t: "Treatment", w):
+    eps = BOSA_THRESHOLD if t.threshold is None else t.threshold
+    return (w > eps).astype(w.dtype)  # 1(P_hat_tar(s'|s,a) > eps') (BOSA's L_mix)
+
+
+def _dara_reward(t: "Treatment", rew, w):
+    return rew - t.alpha * jnp.clip(w, -t.clip, t.clip)  # r_hat = r - alpha Delta_r (DARA)
+
+
+@dataclass(frozen=True)
+class Kind:
+    """One treatment kind: its TD weight, its reward change (None: rewards as they are) and whether its
+    official code selects the kept rows before every loss (so ``drop_filtered`` applies)."""
+
+    omega: Callable
+    reward: Callable | None = None
+    droppable: bool = False
+
+
+KINDS: dict[str, Kind] = {
+    "uniform": Kind(_ones),
+    "dmc": Kind(_dmc, droppable=True),
+    "dmc-filter": Kind(_dmc_keep, droppable=True),  # without weighting: 1(w_k >= w_{k,xi%})
+    "dara": Kind(_ones, reward=_dara_reward),
+    "igdf": Kind(_igdf),
+    "otdf": Kind(_otdf, droppable=True),
+    "bosa": Kind(_bosa),
+}
+DROPPABLE = tuple(name for name, kind in KINDS.items() if kind.droppable)
 
 
 @dataclass(frozen=True)
@@ -76,7 +129,7 @@ class Treatment:
         src = dict(src)
         w = src.pop("w")
         src["omega"] = self.omega(w)
-        if self.kind == "dara":
+        if KINDS[self.kind].reward is not None:
             src["rew"] = self.reward(src["rew"], w)
         if self.drop_filtered:
             n = w.shape[0]
@@ -88,26 +141,8 @@ class Treatment:
 
     def reward(self, rew, w):
         """The source rewards the learner sees (only DARA changes them)."""
-        if self.kind == "dara":
-            return rew - self.alpha * jnp.clip(w, -self.clip, self.clip)  # r_hat = r - alpha Delta_r (DARA)
-        return rew
+        change = KINDS[self.kind].reward
+        return rew if change is None else change(self, rew, w)
 
     def omega(self, w):
-        kind = self.kind
-        if kind in ("uniform", "dara"):
-            return jnp.ones_like(w)
-        if kind in ("dmc", "dmc-filter"):
-            cut = self.threshold if self.threshold is not None else jnp.quantile(w, self.xi)
-            keep = (w >= cut).astype(w.dtype)
-            # omega(s, a, s') = w_k 1(w_k >= w_{k,xi%}) (Eq. 10); without weighting: 1(w_k >= w_{k,xi%})
-            return w * keep if kind == "dmc" else keep
-        if kind == "igdf":
-            return self.alpha * w * keep_top(w, 1.0 - self.xi)  # alpha h 1(h > h_xi%) (IGDF's L_Q)
-        if kind == "otdf":
-            lo, hi = w.min(), w.max()
-            d_hat = (w - hi) / jnp.maximum(hi - lo, 1e-8)  # per-batch min-max to [-1, 0], as OTDF's code
-            return jnp.exp(d_hat) * keep_top(w, 1.0 - self.xi)
-        if kind == "bosa":
-            eps = BOSA_THRESHOLD if self.threshold is None else self.threshold
-            return (w > eps).astype(w.dtype)  # 1(P_hat_tar(s'|s,a) > eps') (BOSA's L_mix)
-        raise AssertionError(kind)
+        return KINDS[self.kind].omega(self, w)

@@ -38,15 +38,43 @@ class Algo:
     display: str = ""  # the name in reports and figures (default: ``name``)
     paper_column: int | None = None  # its column in the paper's Table 1 (reports keep that order)
 
+    def __post_init__(self):
+        if self.diffusion_data not in ("source", "target") or self.prior_data not in PRIOR_DATA:
+            raise DmcError(f"algorithm {self.name}: diffusion_data is 'source' or 'target' (got {self.diffusion_data!r}), "
+                           f"prior_data one of {', '.join(PRIOR_DATA)} (got {self.prior_data!r})")
+
     @property
     def label(self) -> str:
         return self.display or self.name
 
-    def lambda_for(self, shift: str) -> float:
-        """The policy-prior coefficient for a task with this shift."""
+    # what the pipeline's stages take from the row, so that it runs every algorithm the same way
+    @property
+    def learner_source(self) -> str:
+        """The dataset the source half of every batch is drawn from ("target": a target-only algorithm)."""
+        return "source" if self.use_source else "target"
+
+    @property
+    def upsampled(self) -> str | None:
+        """The dataset the diffusion model learns and whose half of every batch its samples join; None: no stage 2."""
+        return self.diffusion_data if self.diffusion else None
+
+    @property
+    def model_estimator(self) -> str | None:
+        """The estimator whose scores the diffusion model of the source learns: its own, or ``diffusion_estimator``."""
+        return self.diffusion_estimator or self.estimator
+
+    @property
+    def prior_sets(self) -> tuple[str, ...]:
+        """The datasets the behaviour CVAE models, joined in this order."""
+        return PRIOR_DATA[self.prior_data]
+
+    def lambda_for(self, shift: str, profile_lambda: float = -1.0) -> float:
+        """The policy-prior coefficient for a task with this shift; ``profile_lambda`` (the profile's
+        ``prior_lambda``, -1 = each algorithm's own) replaces it where the algorithm has a prior."""
+        lam = self.cvae_lambda
         if shift == "kinematic" and self.cvae_lambda_kinematic is not None:
-            return self.cvae_lambda_kinematic
-        return self.cvae_lambda
+            lam = self.cvae_lambda_kinematic
+        return float(profile_lambda) if profile_lambda != -1 and lam > 0 else lam
 
     def profile(self, p):
         """``p`` with the algorithm's fixed profile fields (the profile keeps its name: these define the
@@ -77,6 +105,9 @@ class Algo:
             out[key] = value
         return out
 
+
+# what the behaviour CVAE models: the target data (Eq. 11), or BOSA's D_mix = source ∪ target
+PRIOR_DATA = {"target": ("target",), "mix": ("source", "target")}
 
 _DMC = Treatment("dmc", xi=0.5)
 # what dmc-robust sets beyond dmc-upsample-target's fields: the pre-2026-12-22 defaults it was chosen under

@@ -16,17 +16,19 @@ import json
 import shutil
 import sys
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Callable
 
 import jax
 import numpy as np
 from flax import serialization
 
 from dmc import __version__
-from dmc.agents import CVAE, CVAEConfig, make_learner, train_cvae
+from dmc.agents import CVAE, CVAEConfig, train_cvae
 from dmc.agents.iql import iql_reward_scale
-from dmc.agents.learners import learner_config
+from dmc.agents.learners import ResolvedLearner, resolve_learner
+from dmc.agents.state import LearnerState
 from dmc.agents.treatments import DROPPABLE, Treatment
 from dmc import checkpoint
 from dmc.data import Transitions, check_for_domain, concatenate, load, write_hdf5
@@ -41,7 +43,7 @@ from dmc.experiments.tasks import DataTask, Task, data_task, parse_task
 from dmc.names import check_name
 from dmc.paths import atomic_path, file_sha256, remove_stale_temps, write_npy_atomic, write_text_atomic
 from dmc.stamp import stamp
-from dmc.train import TrainConfig, train_offline, train_offline_seeds
+from dmc.train import TrainConfig, TrainResult, train_offline, train_offline_seeds
 
 
 def _say(quiet: bool, msg: str) -> None:
@@ -62,7 +64,7 @@ def dataset_path(domain: str, quality: str, profile: RunProfile, seed: int, role
     sidecar = path.with_name(path.name + ".sha256")
     if path.exists():
         digest = file_sha256(path)
-        if not sidecar.exists():  # made by an older dmc: adopt it
+        if not sidecar.exists():  # made by `dmc data make` into the cache, which keeps no sha256: adopt it
             write_text_atomic(sidecar, digest)
         elif sidecar.read_text().strip() != digest:
             print(f"[datasets] {path} changed since it was made (sha256 mismatch); making it again",
@@ -165,18 +167,18 @@ def _reuse_model(config: dict, inputs: dict, dest: Path) -> None:
             return
 
 
-def _stage_prior(target, hashes, profile, seed, quiet, trained: bool = True, max_steps: int | None = None):
-    """The target-behaviour CVAE: pre-trained (cached), or the untrained network of ``dmc-official``,
-    initialised as ``profile.untrained_prior_init`` says. ``max_steps`` caps the training steps (OTDF's
-    table: 1e4)."""
+def _stage_prior(data, data_hash: str, profile, seed, quiet, trained: bool = True, max_steps: int | None = None):
+    """The behaviour CVAE of ``data`` (whose hash is ``data_hash``): pre-trained (cached, with the profile's
+    stage seed), or the untrained network of ``dmc-official``, initialised with the run's own ``seed`` as
+    ``profile.untrained_prior_init`` says. ``max_steps`` caps the training steps (OTDF's table: 1e4)."""
     steps = profile.cvae_steps if max_steps is None else min(profile.cvae_steps, max_steps)
     cfg = CVAEConfig(hidden=profile.cvae_hidden, steps=steps, loss=profile.cvae_loss,
                      state_norm=profile.cvae_state_norm)
-    model = CVAE(target.action_dim, cfg.hidden)
+    model = CVAE(data.action_dim, cfg.hidden)
 
     def init(key):
-        return model.init(key, np.zeros((1, target.obs_dim), np.float32),
-                          np.zeros((1, target.action_dim), np.float32), key)
+        return model.init(key, np.zeros((1, data.obs_dim), np.float32),
+                          np.zeros((1, data.action_dim), np.float32), key)
 
     if not trained:  # dmc-official: the published code never trains its CVAE (train_DmC.py's guard)
         params = init(jax.random.PRNGKey(seed))
@@ -185,15 +187,16 @@ def _stage_prior(target, hashes, profile, seed, quiet, trained: bool = True, max
 
             params = torch_default_init(params, jax.random.PRNGKey(seed))
         return model, params
+    seed = profile.stage_seed(seed)
 
     def compute(folder: Path) -> dict:
-        _, params, losses = train_cvae(jax.random.PRNGKey(seed), target.observations, target.actions, cfg)
+        _, params, losses = train_cvae(jax.random.PRNGKey(seed), data.observations, data.actions, cfg)
         checkpoint.write(folder / "cvae.msgpack", serialization.to_state_dict(params), CVAE_FORMAT)
         return {"loss_first": losses[0], "loss_last": losses[-1]}
 
-    folder, _, hit = cached_stage("prior", {**asdict(cfg), "seed": seed}, {"target": hashes["target"]}, compute)
+    folder, _, hit = cached_stage("prior", {**asdict(cfg), "seed": seed}, {"target": data_hash}, compute)
     _say(quiet, f"[prior] {'cached' if hit else 'trained'}: {folder}")
-    raw = checkpoint.read(folder / "cvae.msgpack", CVAE_FORMAT, "CVAE prior", legacy=lambda r: "params" in r)
+    raw = checkpoint.read(folder / "cvae.msgpack", CVAE_FORMAT, "CVAE prior")
     return model, serialization.from_state_dict(init(jax.random.PRNGKey(0)), raw)
 
 
@@ -304,8 +307,54 @@ def _load_role(domain: str, quality: str, p: RunProfile, given, role: str,
     return data, path, digest
 
 
-def _prepare(t: Task, a: Algo, p: RunProfile, seed: int, data: dict, quiet: bool) -> dict:
-    """Stages 2-4 for one seed: scores, diffusion, reward scale, prior, and the learner's initial state."""
+@dataclass(frozen=True, eq=False)
+class Half:
+    """One half of every training batch: its rows and their gap scores; from ``n_real`` on the rows
+    are the diffusion model's samples."""
+
+    rows: Transitions
+    scores: np.ndarray
+    n_real: int | None = None
+
+    def plus(self, synth: Transitions, synth_scores: np.ndarray) -> "Half":
+        """These rows with synthetic ones appended."""
+        return Half(concatenate([self.rows, synth]), np.concatenate([self.scores, synth_scores]).astype(np.float32),
+                    len(self.rows))
+
+    @property
+    def synthetic_scores(self) -> np.ndarray | None:
+        return None if self.n_real is None else self.scores[self.n_real:]
+
+    def scaled(self, norm: "ObsNormalizer | None", reward_scale: float) -> "Half":
+        """The rows as the learner sees them: observations normalised, rewards scaled."""
+        rows = self.rows if norm is None else norm.apply(self.rows)
+        if reward_scale != 1.0:
+            rows = rows.replace(rewards=(rows.rewards * reward_scale).astype(np.float32))
+        return dataclasses.replace(self, rows=rows)
+
+
+@dataclass(frozen=True, eq=False)
+class Prepared:
+    """One seed's stages 2-4: what the training loop starts from, and what the record says of them."""
+
+    seed: int
+    source: Half  # the learner's source half (with the synthetic samples where stage 2 upsamples the source)
+    target: Half
+    scores: np.ndarray  # the gap estimator's score of every real source row
+    hashes: dict  # the inputs' sha256 (source, target, scores)
+    obs_norm: "ObsNormalizer | None"
+    reward_scale: float
+    lam: float  # Eq. 11's lambda (BOSA's lambda_pi)
+    learner: ResolvedLearner
+    state: LearnerState
+    update: Callable
+    seconds: dict
+
+
+def _prepare(t: Task, a: Algo, p: RunProfile, seed: int, data: dict, quiet: bool) -> Prepared:
+    """Stages 2-4 for one seed: scores, diffusion, reward scale, prior, and the learner's initial state.
+    The algorithm's row says what each stage takes (``Algo.learner_source``, ``upsampled``,
+    ``prior_sets``); nothing here depends on which algorithm it is."""
     src, tar, hashes = data["src"], data["tar"], dict(data["hashes"])
     stage_seed = p.stage_seed(seed)  # profile stages_per: the stages of a task are shared by its seeds
     seconds: dict[str, float] = {}
@@ -313,73 +362,48 @@ def _prepare(t: Task, a: Algo, p: RunProfile, seed: int, data: dict, quiet: bool
     scores, hashes["scores"] = _stage_scores(a.estimator, src, tar, hashes, p, quiet, stage_seed)
     seconds["scores"] = time.time() - t0
 
-    train_src, train_scores, train_tar = src, scores, tar
-    n_real = None  # rows of train_src from n_real on are synthetic
-    if not a.use_source:  # the target-only reference: both halves of every batch come from the target
-        train_src, train_scores = tar, np.ones(len(tar), np.float32)
-    synth_scores = None
-    if a.diffusion and a.diffusion_data == "target":  # the 'upsample target' ablation
+    real = {"source": Half(src, scores), "target": Half(tar, np.ones(len(tar), np.float32))}
+    halves = {"source": real[a.learner_source], "target": real["target"]}
+    if a.upsampled is not None:
         t0 = time.time()
-        synth, _ = _stage_diffusion(a, tar, np.ones(len(tar), np.float32), hashes, p, stage_seed, quiet, data="target")
-        train_tar = concatenate([tar, synth])
-        seconds["diffusion"] = time.time() - t0
-    elif a.diffusion:
-        t0 = time.time()
-        if a.diffusion_estimator is not None and a.diffusion_estimator != a.estimator:
-            # dmc-official: the model is trained on another estimator's scores and sampled without
-            # guidance; its samples are labelled with chi-percentiles of this algorithm's own scores
-            from dmc.diffusion import condition_values, get_profile
-
-            d_scores, d_hash = _stage_scores(a.diffusion_estimator, src, tar, hashes, p, quiet, stage_seed)
-            synth, _ = _stage_diffusion(a, src, d_scores, {**hashes, "scores": d_hash}, p, stage_seed, quiet)
-            kappa = get_profile(p.diffusion, **p.diffusion_overrides).kappa
-            synth_scores = condition_values(scores, len(synth), kappa, stage_seed)
-        else:
-            synth, synth_scores = _stage_diffusion(a, src, scores, hashes, p, stage_seed, quiet)
-        n_real = len(src)
-        train_src = concatenate([src, synth])
-        train_scores = np.concatenate([scores, synth_scores]).astype(np.float32)
+        half = halves[a.upsampled]
+        halves[a.upsampled] = half.plus(*_synthetic(a, a.upsampled, half, data, hashes, p, stage_seed, quiet))
         seconds["diffusion"] = time.time() - t0
 
     obs_norm = ObsNormalizer.fit(src, tar) if p.obs_norm else None  # profile obs_norm: real rows' statistics
-    if obs_norm is not None:
-        train_src, train_tar = obs_norm.apply(train_src), obs_norm.apply(train_tar)
     reward_scale = iql_reward_scale(src, tar) if p.reward_scale == "iql" else 1.0  # profile reward_scale
-    if reward_scale != 1.0:
-        train_src = train_src.replace(rewards=(train_src.rewards * reward_scale).astype(np.float32))
-        train_tar = train_tar.replace(rewards=(train_tar.rewards * reward_scale).astype(np.float32))
+    halves = {k: h.scaled(obs_norm, reward_scale) for k, h in halves.items()}
 
     t0 = time.time()
     cvae_model, cvae_params = (None, None)
-    lam = a.lambda_for(t.shift)
-    if p.prior_lambda != -1 and lam > 0:  # the profile's lambda, for the algorithms that have a prior
-        lam = float(p.prior_lambda)
+    lam = a.lambda_for(t.shift, p.prior_lambda)
     if lam > 0:
-        if a.prior_data == "mix":  # BOSA's behaviour model of source ∪ target
-            mix = concatenate([src, tar])
-            cvae_model, cvae_params = _stage_prior(mix, {"target": f"{hashes['source']}+{hashes['target']}"},
-                                                   p, stage_seed, quiet)
-        elif a.prior_trained:
-            cvae_model, cvae_params = _stage_prior(tar, hashes, p, stage_seed, quiet, max_steps=a.cvae_steps_max)
-        else:  # an untrained network is no stage: each run seed initialises its own
-            cvae_model, cvae_params = _stage_prior(tar, hashes, p, seed, quiet, trained=False)
+        parts = [real[r].rows for r in a.prior_sets]
+        cvae_model, cvae_params = _stage_prior(parts[0] if len(parts) == 1 else concatenate(parts),
+                                               "+".join(hashes[r] for r in a.prior_sets), p, seed, quiet,
+                                               trained=a.prior_trained, max_steps=a.cvae_steps_max)
     seconds["prior"] = time.time() - t0
 
-    knobs = a.knobs(p.learner_knobs())
-    state, update = make_learner(a.learner, jax.random.PRNGKey(seed), src.obs_dim, src.action_dim, hidden=p.hidden,
-                                 steps=p.iql_steps, cvae_lambda=lam, cvae_model=cvae_model, cvae_params=cvae_params,
-                                 iql=p.iql_fields(), knobs=knobs)
-    config = learner_config(a.learner, p.hidden, p.iql_steps, lam, p.iql_fields(), knobs)
-    resolved = {"class": type(config).__name__, **asdict(config)}
-    if a.learner == "srpo":  # its discriminator's config beside the IQL one
-        from dmc.agents.learners import srpo_config
+    learner = resolve_learner(a.learner, p.learner_settings(lam), a.knobs(p.learner_knobs()))
+    state, update = learner.build(jax.random.PRNGKey(seed), src.obs_dim, src.action_dim, cvae_model, cvae_params)
+    return Prepared(seed, halves["source"], halves["target"], scores, hashes, obs_norm, reward_scale, lam,
+                    learner, state, update, seconds)
 
-        resolved["srpo"] = asdict(srpo_config(p.hidden, knobs))
-    return {"seed": seed, "scores": scores, "synth_scores": synth_scores, "train_src": train_src,
-            "learner_config": resolved,
-            "train_scores": train_scores, "train_tar": train_tar, "reward_scale": reward_scale, "lam": lam,
-            "hashes": hashes, "seconds": seconds, "state": state, "update": update, "n_real": n_real,
-            "obs_norm": obs_norm}
+
+def _synthetic(a: Algo, role: str, half: Half, data: dict, hashes: dict, p: RunProfile, stage_seed: int,
+               quiet: bool) -> tuple[Transitions, np.ndarray]:
+    """Stage 2 for one half: the diffusion model's samples of its real rows and their scores. The source's
+    model learns the gap scores, the target's none (all ones). Where the model learns another estimator's
+    scores (dmc-official, ``Algo.model_estimator``) it is sampled without guidance and its samples are
+    labelled with chi-percentiles of the algorithm's own scores, as the published code does."""
+    if role == "target" or a.model_estimator == a.estimator:
+        return _stage_diffusion(a, half.rows, half.scores, hashes, p, stage_seed, quiet, data=role)
+    from dmc.diffusion import condition_values, get_profile
+
+    d_scores, d_hash = _stage_scores(a.model_estimator, data["src"], data["tar"], hashes, p, quiet, stage_seed)
+    synth, _ = _stage_diffusion(a, half.rows, d_scores, {**hashes, "scores": d_hash}, p, stage_seed, quiet)
+    kappa = get_profile(p.diffusion, **p.diffusion_overrides).kappa
+    return synth, condition_values(half.scores, len(synth), kappa, stage_seed)
 
 
 def treatment_for(a: Algo, p: RunProfile) -> Treatment:
@@ -389,7 +413,7 @@ def treatment_for(a: Algo, p: RunProfile) -> Treatment:
     return a.treatment
 
 
-def _record(t: Task, a: Algo, p: RunProfile, data: dict, prep: dict, res: dict, seconds: dict, name: str,
+def _record(t: Task, a: Algo, p: RunProfile, data: dict, prep: Prepared, res: TrainResult, seconds: dict, name: str,
             out: Path, publish, extra: dict | None = None) -> dict:
     """The run's result record, written to ``out/result.json`` (and ``publish``) with its metrics.
 
@@ -398,38 +422,38 @@ def _record(t: Task, a: Algo, p: RunProfile, data: dict, prep: dict, res: dict, 
     from dmc.policy import export_policy, policy_card
 
     record = {
-        "task": t.name, "algo": a.name, "learner": a.learner, "cvae_lambda": prep["lam"],
-        "reward_scale": prep["reward_scale"], "seed": prep["seed"], "profile": p.name,
-        "learner_config": prep["learner_config"],  # the learner's whole resolved config, defaults included
+        "task": t.name, "algo": a.name, "learner": a.learner, "cvae_lambda": prep.lam,
+        "reward_scale": prep.reward_scale, "seed": prep.seed, "profile": p.name,
+        "learner_config": prep.learner.record(),  # the learner's whole resolved config, defaults included
         "budgets": p.budgets(), "treatment": asdict(treatment_for(a, p)),
         "algo_fields": {"estimator": a.estimator, "diffusion": a.diffusion, "guidance": a.guidance,
                         "diffusion_estimator": a.diffusion_estimator, "prior_trained": a.prior_trained},
-        "normalized_score": res["normalized_score"],
+        "normalized_score": res.normalized_score,
         "curve": [{k: r[k] for k in ("step", "normalized", "return_mean", "source_normalized",
                                      "source_return_mean", "length_mean", "falls",
                                      "target_action_mse") if k in r}
-                  for r in res["curve"]],
-        "score_histograms": score_histograms(prep["scores"], prep["synth_scores"], a.estimator),
-        "stage_seconds": seconds, "inputs": prep["hashes"], "source_file": None if data["src_path"] is None else str(data["src_path"]),
+                  for r in res.curve],
+        "score_histograms": score_histograms(prep.scores, prep.source.synthetic_scores, a.estimator),
+        "stage_seconds": seconds, "inputs": prep.hashes, "source_file": None if data["src_path"] is None else str(data["src_path"]),
         "target_file": str(data["tar_path"]), "physics": _physics(t), "dmc_version": __version__, "stamp": stamp(),
         "run_dir": str(out),  # where the checkpoint, metrics, TensorBoard logs and exported policy are
         **(extra or {}),
     }
-    if res.get("resumed_at"):  # stage_seconds["train"] is this process's share; the curve's clock spans all
-        record["resumed"] = {"at_step": res["resumed_at"],
-                             "train_seconds_total": res["curve"][-1].get("seconds") if res["curve"] else None}
+    if res.resumed_at:  # stage_seconds["train"] is this process's share; the curve's clock spans all
+        record["resumed"] = {"at_step": res.resumed_at,
+                             "train_seconds_total": res.curve[-1].get("seconds") if res.curve else None}
     if isinstance(t, DataTask):  # no simulator: the offline diagnostics are the record's curve
         record["evaluation"] = NO_SIMULATOR
-        record["curve"] = [{k: r[k] for k in OFFLINE_KEYS if k in r} for r in res["curve"]]
-    card = policy_card(record, t.source_domain, t.target_domain, p.eval_episodes, res["best_step"])
-    if prep.get("obs_norm") is not None:  # the actor takes normalised observations: the card says how
-        card["obs_norm"] = prep["obs_norm"].to_dict()
-    export_policy(out, res["state"].actor.params, card, best_params=res.get("best_actor"),
+        record["curve"] = [{k: r[k] for k in OFFLINE_KEYS if k in r} for r in res.curve]
+    card = policy_card(record, t.source_domain, t.target_domain, p.eval_episodes, res.best_step)
+    if prep.obs_norm is not None:  # the actor takes normalised observations: the card says how
+        card["obs_norm"] = prep.obs_norm.to_dict()
+    export_policy(out, res.state.actor.params, card, best_params=res.best_actor,
                   no_best_note=NO_SIMULATOR if isinstance(t, DataTask) else None)
     if p.final_eval_episodes and not isinstance(t, DataTask):
         record["final_evaluation"] = final_evaluation(out, p.final_eval_episodes)
     # metrics first, each file whole or absent: result.json marks a finished run (sweeps skip it)
-    write_text_atomic(out / "metrics.jsonl", "".join(json.dumps(row) + "\n" for row in res["curve"]))
+    write_text_atomic(out / "metrics.jsonl", "".join(json.dumps(row) + "\n" for row in res.curve))
     write_text_atomic(out / "result.json", json.dumps(record, indent=2))
     if publish is not None:
         check_name(p.name, "profile name")
@@ -549,7 +573,7 @@ def run(task: "str | Task | None", algo: str = "dmc", profile: "str | RunProfile
     seconds = {"datasets": time.time() - t0}
     with run_folder(out, manifest(t, a, p, seed, data)):
         prep = _prepare(t, a, p, seed, data, quiet)
-        seconds.update(prep["seconds"])
+        seconds.update(prep.seconds)
 
         t0 = time.time()
         _say(quiet, f"[train] {a.name} ({a.learner}): {p.iql_steps} steps, evaluation every {p.eval_every} "
@@ -557,11 +581,10 @@ def run(task: "str | Task | None", algo: str = "dmc", profile: "str | RunProfile
         tracker = Tracker(out, name, {"task": t.name, "algo": a.name, "seed": seed, "profile": p.name,
                                       "budgets": p.budgets()}, wandb=wandb)
         try:
-            res = train_offline(prep["state"], prep["update"], prep["train_src"], prep["train_scores"],
-                                prep["train_tar"], t.target_domain, treatment_for(a, p),
-                                _train_config(p, seed, prep["n_real"], log_every),
+            res = train_offline(prep.state, prep.update, prep.source.rows, prep.source.scores, prep.target.rows,
+                                t.target_domain, treatment_for(a, p), _train_config(p, seed, prep.source.n_real, log_every),
                                 out, quiet, on_eval=tracker.log, source_domain=t.source_domain,
-                                n_real=prep["n_real"], obs_norm=prep["obs_norm"], on_losses=tracker.log_losses)
+                                n_real=prep.source.n_real, obs_norm=prep.obs_norm, on_losses=tracker.log_losses)
         finally:
             tracker.close()
         seconds["train"] = time.time() - t0
@@ -612,18 +635,19 @@ def run_seeds(task: "str | Task | None", algo: str = "dmc", profile: "str | RunP
                     f"evaluation every {p.eval_every} in {t.target_domain}")
         t0 = time.time()
         try:
-            results = train_offline_seeds([q["state"] for q in preps], preps[0]["update"],
-                                          [q["train_src"] for q in preps], [q["train_scores"] for q in preps],
-                                          [q["train_tar"] for q in preps], t.target_domain, treatment_for(a, p),
-                                          _train_config(p, seeds[0], preps[0]["n_real"], log_every), group, quiet,
+            n_real = preps[0].source.n_real
+            results = train_offline_seeds([q.state for q in preps], preps[0].update,
+                                          [q.source.rows for q in preps], [q.source.scores for q in preps],
+                                          [q.target.rows for q in preps], t.target_domain, treatment_for(a, p),
+                                          _train_config(p, seeds[0], n_real, log_every), group, quiet,
                                           [tr.log for tr in trackers],
-                                          source_domain=t.source_domain, n_real=preps[0]["n_real"],
-                                          obs_norms=[q["obs_norm"] for q in preps],
+                                          source_domain=t.source_domain, n_real=n_real,
+                                          obs_norms=[q.obs_norm for q in preps],
                                           on_losses=[tr.log_losses for tr in trackers])
         finally:
             for tr in trackers:
                 tr.close()
         train_seconds = time.time() - t0
-        return [_record(t, a, p, data, q, res, {"datasets": load_seconds, **q["seconds"], "train": train_seconds},
+        return [_record(t, a, p, data, q, res, {"datasets": load_seconds, **q.seconds, "train": train_seconds},
                         n, out, publish, extra={"vmapped_seeds": seeds})
                 for q, res, n, out in zip(preps, results, names, outs)]

@@ -151,10 +151,10 @@ class RunProfile:
         if not isinstance(self.cvae_state_norm, bool):
             raise DmcError(f"profile field cvae_state_norm: expected true or false, got {self.cvae_state_norm!r}")
 
-    def iql_fields(self) -> dict:
-        """The ``IQLConfig`` fields this profile sets."""
-        return {"actor_loss": self.actor_loss, "actor_log_std": self.actor_log_std, "prior": self.prior_form,
-                "prior_samples": self.prior_samples, "td_norm": self.td_norm, "prior_states": self.prior_states}
+    def learner_settings(self, lam: float) -> dict:
+        """What this profile sets in the learners' configs (``SET_BY_PROFILE``; each learner takes the
+        fields it has), with ``lam`` as Eq. 11's lambda: the algorithm's, or this profile's ``prior_lambda``."""
+        return {**{f: getattr(self, own) for f, own in SET_BY_PROFILE.items()}, "cvae_lambda": lam, "policy_lambda": lam}
 
     def stage_seed(self, seed: int) -> int:
         """The seed of the cached stages (scores, diffusion, prior): 0 for every run seed when they are
@@ -197,36 +197,35 @@ EVAL_ONLY = ("final_eval_episodes",)
 
 BATCH_KNOBS = ("batch_source", "batch_target")
 OFFICIAL_SYNTHETIC = 1_000_000  # the paper's and the official driver's number of generated samples
-# what the profile sets itself: one place per knob, so learner.<these> points at the profile field
+# learner config field -> the profile field that sets it (``learner_settings``): one place per knob, so
+# learner.<these> points at the profile field
 SET_BY_PROFILE = {"hidden": "hidden", "steps": "iql_steps", "cvae_lambda": "prior_lambda",
                   "policy_lambda": "prior_lambda", "actor_loss": "actor_loss", "actor_log_std": "actor_log_std", "prior": "prior_form",
                   "prior_samples": "prior_samples", "td_norm": "td_norm", "prior_states": "prior_states"}
 
 
 def learner_knobs() -> dict[str, tuple]:
-    """``learner.`` keys -> (default, annotation, configs that have it): the fields of IQLConfig
-    (IQL, DmC, DARA, IGDF, OTDF, SRPO's critic and actor), BOSAConfig, SRPOConfig (SRPO's
-    discriminator, as ``srpo_<field>``), and the batch sizes."""
-    from dmc.agents.bosa import BOSAConfig
-    from dmc.agents.iql import IQLConfig
-    from dmc.agents.learners import SRPO_PREFIX
-    from dmc.agents.srpo import SRPOConfig
+    """``learner.`` keys -> (default, annotation, configs that have it): the fields of every learner's
+    config (``dmc.agents.learners.LEARNERS``) but those the profile sets, each addon's as
+    ``<addon>_<field>`` (SRPO's discriminator: ``srpo_coef``), and the batch sizes."""
+    from dmc.agents.learners import LEARNERS
+    from dmc.overrides import field_types
     from dmc.train import TrainConfig
 
-    from dmc.overrides import field_types
-
-    out: dict[str, tuple] = {}
-    for cls in (IQLConfig, BOSAConfig):
+    def add(cls, prefix: str = "", names=None) -> None:
         types = field_types(cls)
         for f in dataclasses.fields(cls):
-            if f.name not in SET_BY_PROFILE:
-                d, a, have = out.get(f.name, (getattr(cls, f.name), types[f.name], ()))
-                out[f.name] = (d, a, have + (cls.__name__,))
-    for f in dataclasses.fields(SRPOConfig):
-        out[SRPO_PREFIX + f.name] = (getattr(SRPOConfig, f.name), field_types(SRPOConfig)[f.name], ("SRPOConfig",))
-    for name in BATCH_KNOBS:
-        f = next(f for f in dataclasses.fields(TrainConfig) if f.name == name)
-        out[name] = (getattr(TrainConfig, name), field_types(TrainConfig)[name], ("TrainConfig",))
+            key = prefix + f.name
+            if (names is None or f.name in names) and (prefix or key not in SET_BY_PROFILE):
+                d, a, have = out.get(key, (getattr(cls, f.name), types[f.name], ()))
+                out[key] = (d, a, have + (cls.__name__,))
+
+    out: dict[str, tuple] = {}
+    for cls in dict.fromkeys(row.config for row in LEARNERS.values()):
+        add(cls)
+    for addon in dict.fromkeys(row.addon for row in LEARNERS.values() if row.addon is not None):
+        add(addon.config, addon.prefix)
+    add(TrainConfig, names=BATCH_KNOBS)
     return out
 
 

@@ -4,8 +4,8 @@ Datasets live on the device; each step samples a source batch (with its scores) 
 batch inside ``lax.scan``, so a chunk of thousands of steps is one jitted call with no Python in
 between. After every chunk the policy is evaluated in the target simulator and the full training
 state (parameters, optimiser states, PRNG key) is checkpointed atomically. Rerunning the same call
-after a crash resumes from the last checkpoint; on CPU the result is bitwise the one an
-uninterrupted run gives, because the chunk boundaries and the key stream are the same.
+after a crash resumes from the last checkpoint (``dmc.train.checkpoint``); on CPU the result is
+bitwise the one an uninterrupted run gives, because the chunk boundaries and the key stream are the same.
 """
 
 from __future__ import annotations
@@ -15,21 +15,20 @@ import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import serialization
 
-from dmc import checkpoint
 from dmc.agents.iql import actor_action
-from dmc.agents.state import LearnerState, upgrade_state_dict
+from dmc.agents.state import LearnerState
 from dmc.agents.treatments import Treatment
 from dmc.data import Transitions
 from dmc.errors import DmcError
 from dmc.evaluate import evaluate_policy
 from dmc.paths import write_text_atomic
+from dmc.train import checkpoint
 
 
 @dataclass(frozen=True)
@@ -47,6 +46,23 @@ class TrainConfig:
     # training losses are also reported every this many steps (TensorBoard), as means over the steps
     # between: the chunk's scan returns them, so nothing else changes (see ``log_length``)
     log_every: int = 1000
+
+
+@dataclass(frozen=True, eq=False)
+class TrainResult:
+    """What one seed's training gives back (see ``train_offline``).
+
+    ``normalized_score`` is ``{"last", "best"}`` of the curve's evaluations (None without a simulator);
+    ``curve`` one row per evaluation; ``state`` the final learner state; ``best_actor`` the actor's
+    parameters at the best evaluation and ``best_step`` its step (None without a simulator);
+    ``resumed_at`` the step the run resumed from (0: fresh)."""
+
+    normalized_score: dict | None
+    curve: list[dict]
+    state: LearnerState
+    best_actor: Any
+    best_step: int | None
+    resumed_at: int
 
 
 def log_length(eval_every: int, log_every: int) -> int:
@@ -119,89 +135,6 @@ def make_chunk(update: Callable, treatment: Treatment, cfg: TrainConfig, length:
     if seed_axes is not None:
         run = jax.vmap(run, in_axes=(0, *seed_axes))
     return jax.jit(run)
-
-
-TRAIN_FORMAT = "dmc-train-checkpoint/1"
-PRIOR_FORMAT = "dmc-train-prior/1"
-PRIOR_FILE = "prior.msgpack"  # beside the checkpoint: the behaviour prior the run trains with
-
-
-def _split_prior(path: Path, state_dict: dict) -> dict:
-    """The state dict with the behaviour prior replaced by a reference to ``PRIOR_FILE``.
-
-    The prior is a constant of the run (the target-behaviour CVAE, Eq. 11), yet it is as large as the
-    rest of a DmC state: written into every checkpoint it doubled the file (walker2d: 8.7 MiB, over what a
-    committed run folder should hold) and every commit of a run in run-cache/. It is written once, and
-    again only if it changed; the checkpoint keeps its sha256, so a resume uses exactly that prior."""
-    prior = state_dict.get("prior")
-    if not prior:  # None (no prior) or an empty subtree: nothing worth a file
-        return state_dict
-    digest = checkpoint.tree_sha256(prior)
-    ppath = path.with_name(PRIOR_FILE)
-    try:
-        same = checkpoint.tree_sha256(checkpoint.read(ppath, PRIOR_FORMAT, "behaviour prior")) == digest
-    except DmcError:  # none yet, or a damaged one: (re)write it
-        same = False
-    if not same:
-        checkpoint.write(ppath, prior, PRIOR_FORMAT)
-    return {**state_dict, "prior": {"file": PRIOR_FILE, "sha256": digest}}
-
-
-def _join_prior(path: Path, state_dict: dict, template) -> dict:
-    """The inverse of ``_split_prior``. The prior is the run's own prior stage (``template``'s) where its
-    sha256 is the one the checkpoint recorded, else the one in the prior file (a resume elsewhere,
-    where the stage was made again and differs in bytes: the run goes on with the prior it started
-    with). A checkpoint that holds its prior inline (an older dmc's) is returned as is."""
-    ref = state_dict.get("prior")
-    if not (isinstance(ref, dict) and set(ref) == {"file", "sha256"}):
-        return state_dict
-    own = serialization.to_state_dict(jax.device_get(getattr(template, "prior", None)))
-    if own and checkpoint.tree_sha256(own) == ref["sha256"]:
-        return {**state_dict, "prior": own}
-    ppath = path.with_name(str(ref["file"]))
-    prior = checkpoint.read(ppath, PRIOR_FORMAT, f"behaviour prior of {path.name}")
-    if checkpoint.tree_sha256(prior) != ref["sha256"]:
-        raise DmcError(f"{ppath}: not the behaviour prior {path} was trained with "
-                       f"(sha256 {checkpoint.tree_sha256(prior)[:12]}…, the checkpoint expects {str(ref['sha256'])[:12]}…)")
-    return {**state_dict, "prior": prior}
-
-
-def _save(path: Path, state, curves: list[list[dict]], vmapped: bool, best: list[dict | None] | None = None) -> None:
-    """The checkpoint carries the sha256 of its own payload, so a file changed in place is caught.
-
-    ``best[i]`` (``{"step", "normalized", "actor"}`` or None) is seed i's best-evaluated actor, kept
-    so that a resumed run still exports the actor of its best evaluation. The constant behaviour
-    prior goes to its own file (``_split_prior``) before the checkpoint is written."""
-    best_blob = {str(i): {"step": int(b["step"]), "normalized": float(b["normalized"]),
-                          "actor": serialization.to_state_dict(b["actor"])}
-                 for i, b in enumerate(best or []) if b is not None}
-    state_dict = _split_prior(path, serialization.to_state_dict(jax.device_get(state)))
-    checkpoint.write(path, {"state": state_dict, "curve": json.dumps(curves if vmapped else curves[0]),
-                            "best": best_blob}, TRAIN_FORMAT)
-
-
-def _load(path: Path, template, vmapped: bool):
-    """(state, curves, best) from a checkpoint; a DmcError if it is damaged (a checkpoint of an older
-    dmc, without its own hash, loads as before) or its prior file is missing or not its prior. ``best``
-    is one entry per seed (see ``_save``); a checkpoint of an older dmc has no best actors, and ``best``
-    is None for each seed."""
-    # an older dmc's wrapper had no "format" (read as this kind), and the oldest none at all
-    blob = checkpoint.read(path, TRAIN_FORMAT, "training checkpoint", legacy=lambda r: "state" in r and "curve" in r)
-    try:
-        curves = json.loads(blob["curve"])
-        state_dict = _join_prior(path, upgrade_state_dict(template, blob["state"]), template)
-        state = serialization.from_state_dict(template, state_dict)
-        n = len(curves) if vmapped else 1
-        actor_template = jax.tree.map(lambda x: x[0], state.actor.params) if vmapped else state.actor.params
-        best: list[dict | None] = [None] * n
-        for key, b in (blob.get("best") or {}).items():
-            best[int(key)] = {"step": int(b["step"]), "normalized": float(b["normalized"]),
-                              "actor": serialization.from_state_dict(actor_template, b["actor"])}
-    except DmcError:
-        raise
-    except Exception as e:  # msgpack, JSON and tree-structure errors of a truncated or foreign file
-        raise DmcError(f"{path}: unreadable checkpoint ({type(e).__name__}: {e})") from None
-    return state, (curves if vmapped else [curves]), best
 
 
 def stack_states(states: list[LearnerState]) -> LearnerState:
@@ -287,10 +220,10 @@ def train_offline(
     n_real: int | None = None,
     obs_norm: Callable[[np.ndarray], np.ndarray] | None = None,
     on_losses: Callable[[list[tuple[int, dict]]], None] | None = None,
-) -> dict:
-    """Train from ``state`` (or resume from ``out/checkpoint.msgpack``); return the summary.
+) -> TrainResult:
+    """Train from ``state`` (or resume from ``out/checkpoint.msgpack``); return the ``TrainResult``.
 
-    The summary has ``normalized_score: {last, best}`` and the learning ``curve`` (one row per
+    It has ``normalized_score: {last, best}`` and the learning ``curve`` (one row per
     evaluation: step, return mean/std, normalized score, mean losses and batch diagnostics of the
     chunk; with ``source_domain`` also the return there, ``source_return_mean``/``source_normalized``,
     which says whether a collapse in the target is the shift or instability). ``on_eval(row)`` is
@@ -304,8 +237,7 @@ def train_offline(
 
     ``best_actor`` is the actor's parameters (NumPy) at the evaluation with the highest normalized
     score, ``best_step`` that evaluation's step (the first one on a tie); ``state`` is the final state.
-    A run resumed from a checkpoint of an older dmc, which kept no best actor, has ``best_actor`` None
-    unless an evaluation after the resume beat the best before it. ``resumed_at`` is the step the
+    ``resumed_at`` is the step the
     checkpoint held (0 for a fresh run); each row's ``seconds`` is the training time up to it, summed
     over every process that trained the run.
     """
@@ -331,10 +263,10 @@ def train_offline_seeds(
     n_real: int | None = None,
     obs_norms: list | None = None,
     on_losses: list[Callable[[list[tuple[int, dict]]], None]] | None = None,
-) -> list[dict]:
+) -> list[TrainResult]:
     """``train_offline`` for several seeds at once, their updates vmapped in one jitted call.
 
-    ``states[i]`` trains on ``sources[i]``/``targets[i]``; one summary per seed comes back. The seeds
+    ``states[i]`` trains on ``sources[i]``/``targets[i]``; one ``TrainResult`` per seed comes back. The seeds
     share one checkpoint, ``out/checkpoint.msgpack`` (the stacked state), written atomically after
     every chunk, so a killed run resumes all seeds at the same step. With one seed nothing is vmapped
     and this is exactly ``train_offline``.
@@ -356,16 +288,11 @@ def train_offline_seeds(
     best: list[dict | None] = [None] * n  # per seed: the actor of the best evaluation so far
     if ckpt.exists():
         try:
-            state, curves, best = _load(ckpt, state, vmapped)
+            state, curves, best = checkpoint.load(ckpt, state, vmapped)
         except DmcError as e:
             print(f"[train] {e}; starting the training over from step 0", file=sys.stderr, flush=True)
             ckpt.unlink()
-        if any(c and b is None for c, b in zip(curves, best)):
-            print(f"[train] {ckpt} was written by an older dmc and holds no best-evaluated actor; the best actor "
-                  "is none until an evaluation beats the best so far", file=sys.stderr, flush=True)
-    # the score a new evaluation must beat to become the best (a resumed old checkpoint: its curve's best)
-    best_score = [b["normalized"] if b is not None else max((r["normalized"] for r in c), default=-np.inf)
-                  for c, b in zip(curves, best)]
+    best_score = [-np.inf if b is None else b["normalized"] for b in best]  # what a new evaluation must beat
     write_text_atomic(out / "train_config.json", json.dumps({**asdict(cfg), "treatment": asdict(treatment),
                                                              "vmapped_seeds": n}, indent=2))
     seg_len = log_length(cfg.eval_every, cfg.log_every)
@@ -408,7 +335,7 @@ def train_offline_seeds(
             if eval_domain is not None and ev["normalized"] > best_score[i]:  # ties keep the earlier actor
                 best_score[i] = ev["normalized"]
                 best[i] = {"step": done, "normalized": ev["normalized"], "actor": jax.device_get(s_i.params)}
-        _save(ckpt, state, curves, vmapped, best)
+        checkpoint.save(ckpt, state, curves, vmapped, best)
         for i, row in enumerate(rows):
             if on_losses is not None:
                 on_losses[i](loss_points(parts[0] if parts else None, chunk_means[i], i if vmapped else None, done,
@@ -425,12 +352,10 @@ def train_offline_seeds(
     for i in range(n):
         s_i = jax.tree.map(lambda x: x[i], state) if vmapped else state
         if eval_domain is None:  # no simulator: nothing to score, no best actor
-            results.append({"normalized_score": None, "curve": curves[i], "state": s_i, "best_actor": None,
-                            "best_step": None, "resumed_at": resumed_at})
+            results.append(TrainResult(None, curves[i], s_i, None, None, resumed_at))
             continue
         scores = [row["normalized"] for row in curves[i]]
         best_step = next(row["step"] for row in curves[i] if row["normalized"] == max(scores))
-        results.append({"normalized_score": {"last": scores[-1], "best": max(scores)}, "curve": curves[i],
-                        "state": s_i, "best_actor": None if best[i] is None else best[i]["actor"],
-                        "best_step": best_step, "resumed_at": resumed_at})
+        results.append(TrainResult({"last": scores[-1], "best": max(scores)}, curves[i], s_i,
+                                   None if best[i] is None else best[i]["actor"], best_step, resumed_at))
     return results
