@@ -70,3 +70,22 @@ def test_a_resumed_run_counts_every_process_that_trained_it_under_either_field_n
     assert _run_minutes({**stages, "resumed": {"train_seconds_total": 240.0}}) == 5.0
     old = {**stages, "resumed": {"train_seconds_all_sessions": 240.0}}  # the field's name before 2026-12-22
     assert _run_minutes(old) == 5.0
+
+
+def test_a_diffusion_run_under_another_denoiser_budget_is_named_by_it():
+    """The cpu denoiser's budget changed on 2026-12-22 (10k -> 30k steps): a DmC record made before
+    must not average into today's cpu rows; an IQL record, which trains no denoiser, stays cpu."""
+    from dmc.experiments.profiles import PROFILES
+    from dmc.experiments.report import _defaults_label
+
+    now = dict(PROFILES["cpu"].diffusion_overrides)
+    before = {**now, "train_steps": 10_000}
+    rec = lambda algo, diff: {"algo": algo, "profile": "cpu", "budgets": {"defaults": "2026-12-22",
+                                                                          "diffusion_overrides": diff}}
+    assert now["train_steps"] != 10_000
+    assert _defaults_label(rec("dmc", before))["profile"] == "cpu+diffusion.train_steps=10000"
+    assert _defaults_label(rec("dmc-robust", before))["profile"] == "cpu+diffusion.train_steps=10000"
+    assert _defaults_label(rec("dmc", now))["profile"] == "cpu"
+    assert _defaults_label(rec("iql", before))["profile"] == "cpu"
+    old = {"algo": "dmc", "profile": "cpu", "budgets": {"diffusion_overrides": before}}  # older defaults
+    assert _defaults_label(old)["profile"] == "cpu-v2"

@@ -267,17 +267,17 @@ PROFILES = {
                        iql_steps=15_000, eval_every=3_000, eval_episodes=5, cvae_steps=1_000, cvae_hidden=256,
                        classifier_steps=2_000, contrastive_steps=1_000, ot_chunk=5_000, dynamics_ensemble=3,
                        dynamics_steps=1_000),
-    # cpu: sized from per-step rates measured on the 2-core machines (BENCHMARKS.md) so that one DmC
-    # task, all stages, fits ~30 min: diffusion W 512 for 10k steps + 100k Heun-32 samples (~9 min),
-    # CVAE 10k steps (~2 min), 60k DmC steps (~11 min), k-NN (~1 min). Timed whole: 32 min on one core
-    # with the other core busy (BENCHMARKS.md, "One cpu-profile run"). The official prior's 10 latents
+    # cpu: sized from per-step rates measured on the 2-core machines (BENCHMARKS.md): diffusion W 512 with
+    # 100k Heun-32 samples, CVAE 10k steps (~2 min), 60k DmC steps (~11 min), k-NN (~1 min). The denoiser
+    # trains 30k steps: at 10k its guided samples' one-step error was 1.9x that at 30k (hopper-gravity-m-m,
+    # results/diffusion-gap/, docs/protocol.md's amendment of 2026-12-22). The official prior's 10 latents
     # cost 3.4x a 1-latent step on a core (bench/bench_learner_variants.py), so cpu takes 1.
-    "cpu": RunProfile("cpu", diffusion="cpu", diffusion_overrides={"train_steps": 10_000, "num_samples": 100_000},
+    "cpu": RunProfile("cpu", diffusion="cpu", diffusion_overrides={"train_steps": 30_000, "num_samples": 100_000},
                       iql_steps=60_000, eval_every=5_000, eval_episodes=10, prior_samples=1,
                       cvae_steps=10_000, classifier_steps=20_000, dynamics_steps=5_000, final_eval_episodes=100),
     # long: the cpu profile's stages (so its cached scores, diffusion samples and prior are reused)
     # with 300k learner steps, evaluated every 10k: about 1.5 h of training per DmC run on a core
-    "long": RunProfile("long", diffusion="cpu", diffusion_overrides={"train_steps": 10_000, "num_samples": 100_000},
+    "long": RunProfile("long", diffusion="cpu", diffusion_overrides={"train_steps": 30_000, "num_samples": 100_000},
                        iql_steps=300_000, eval_every=10_000, eval_episodes=10, prior_samples=1,
                        cvae_steps=10_000, classifier_steps=20_000, dynamics_steps=5_000, final_eval_episodes=100),
     "paper": RunProfile("paper", diffusion="paper", iql_steps=1_000_000, eval_every=5_000, eval_episodes=10,

@@ -238,12 +238,30 @@ def _defaults_label(rec: dict) -> dict:
     from dmc.experiments.profiles import PROFILES
 
     budgets, profile = rec.get("budgets"), str(rec.get("profile", ""))
-    if not isinstance(budgets, dict) or "defaults" in budgets:
+    if not isinstance(budgets, dict):
         return rec
     cut = min([i for i in (profile.find("+"), profile.find("@")) if i >= 0], default=len(profile))
     if profile[:cut] not in PROFILES:
         return rec
+    if "defaults" in budgets:
+        return _diffusion_label(rec, profile, PROFILES[profile[:cut]])
     return {**rec, "profile": f"{profile[:cut]}-v2{profile[cut:]}"}
+
+
+def _diffusion_label(rec: dict, profile: str, named) -> dict:
+    """A record of a named profile (no ``+``) whose algorithm trains a diffusion model, made under another
+    diffusion budget than the profile's today (the cpu denoiser trained 10k steps before the protocol's
+    amendment of 2026-12-22), is named by that difference (``cpu+diffusion.train_steps=10000``), so its
+    runs never mix with today's; an algorithm without a diffusion model keeps its name."""
+    from dmc.experiments.algos import ALGOS
+
+    algo = ALGOS.get(str(rec.get("algo")))
+    had = rec["budgets"].get("diffusion_overrides")
+    if "+" in profile or "@" in profile or algo is None or not algo.diffusion or not isinstance(had, dict):
+        return rec
+    now = named.diffusion_overrides
+    diff = [f"diffusion.{k}={had.get(k)}" for k in sorted(set(had) | set(now)) if had.get(k) != now.get(k)]
+    return {**rec, "profile": f"{profile}+{'+'.join(diff)}"} if diff else rec
 
 
 def _estimator_rows(obj) -> list[dict] | None:
@@ -761,8 +779,11 @@ def budgets(runs: list[dict]) -> dict[str, dict]:
     out: dict[str, dict] = {}
     for r in runs:
         p = out.setdefault(r.get("profile", "unknown"), {"fields": {}, "data": set()})
+        algo = ALGOS.get(str(r.get("algo")))  # a run without a denoiser spent no diffusion budget
+        unused = () if algo is None or algo.diffusion else ("diffusion", "diffusion_overrides")
         for k, v in (r.get("budgets") or {}).items():
-            p["fields"].setdefault(k, set()).add(json.dumps(v, sort_keys=True))
+            if k not in unused:
+                p["fields"].setdefault(k, set()).add(json.dumps(v, sort_keys=True))
         for k in ("source_file", "target_file"):
             if r.get(k):  # the file's name and content hash: paths differ between machines, bytes don't
                 role = k.split("_")[0]
