@@ -49,6 +49,8 @@ def figure(records, png: str) -> None:
 
     s = series(records)
     keys = sorted(s)
+    weights = sorted({w for k in keys for w in s[k]})
+    colour = {w: plt.get_cmap("viridis")(i / max(len(weights) - 1, 1)) for i, w in enumerate(weights)}
     floors = {(r["task"], r["train_key"]["width"]): r["sets"]["source"]["oracle_gap"]["median"] for r in records}
     fig, axes = plt.subplots(len(keys), 2, figsize=(9, 3 * len(keys)), squeeze=False)
     for row, key in enumerate(keys):
@@ -56,14 +58,14 @@ def figure(records, png: str) -> None:
             ax = axes[row][col]
             for w in sorted(s[key]):
                 pts = sorted(s[key][w])
-                ax.plot([p[0] for p in pts], [p[idx] for p in pts], "o-", label=f"w = {w:g}")
+                ax.plot([p[0] for p in pts], [p[idx] for p in pts], "o-", color=colour[w], label=f"w = {w:g}")
             if idx == 1:
                 ax.axhline(floors[key], ls="--", color="k", lw=1, label="real source rows")
             ax.set_title(f"{key[0]}, width {key[1]}: {what}", fontsize=9)
             ax.set_xlabel("denoiser training steps")
             ax.set_ylabel("median, source s' std units")
             ax.set_xscale("log")
-            if row == 0 and col == 0:
+            if col == 0:
                 ax.legend(fontsize=7)
     fig.tight_layout()
     from dmc.paths import atomic_path
