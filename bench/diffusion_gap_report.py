@@ -87,6 +87,15 @@ def plausibility(data, domain, std, rows):
     return float(np.median(err)), float(np.median(np.abs(rew - data.rewards[rows])))
 
 
+def input_args(ap, profile: str) -> None:
+    """The arguments this report and ``guidance_grid.py`` share: the data, the domain, the diffusion profile."""
+    ap.add_argument("--source", required=True)
+    ap.add_argument("--target", required=True)
+    ap.add_argument("--domain", required=True, help="the target domain, e.g. hopper-gravity")
+    ap.add_argument("--profile", default=profile, help=f"diffusion profile (default {profile})")
+    ap.add_argument("--set", action="append", metavar="FIELD=VALUE", help="diffusion profile override (repeatable)")
+
+
 def scored_inputs(args):
     """The domain, source, target, k-NN result and the scores a model is trained on (``--scores``'s, else
     the k-NN result's): the inputs of this report and of ``guidance_grid.py``."""
@@ -130,11 +139,7 @@ def print_report(report: dict) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--source", required=True)
-    ap.add_argument("--target", required=True)
-    ap.add_argument("--domain", required=True, help="the target domain, e.g. hopper-gravity")
-    ap.add_argument("--profile", default="demo")
-    ap.add_argument("--set", action="append", metavar="FIELD=VALUE", help="profile override (repeatable)")
+    input_args(ap, profile="demo")
     ap.add_argument("--samples", type=int, default=20_000, help="samples per guidance setting")
     ap.add_argument("--guidance", type=float, default=None, help="default: the profile's (1.2)")
     ap.add_argument("--k", type=int, default=5)

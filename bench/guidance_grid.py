@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from diffusion_gap_report import rescore, scored_inputs  # noqa: E402
+from diffusion_gap_report import input_args, rescore, scored_inputs  # noqa: E402
 
 # (w, κ, Heun steps): the w sweep at the profile's κ and steps, κ = 80, and the sampler's steps
 DEFAULT_GRID = ([(w, 90.0, None) for w in (0.0, 0.5, 1.2, 2.0, 4.0)] + [(1.2, 80.0, None), (4.0, 80.0, None)]
@@ -70,12 +70,8 @@ def summarise(errs: np.ndarray) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--source", required=True)
-    ap.add_argument("--target", required=True)
-    ap.add_argument("--domain", required=True, help="the target domain, e.g. hopper-gravity")
+    input_args(ap, profile="cpu")
     ap.add_argument("--task", help="the task name written into the record, e.g. hopper-gravity-m-m")
-    ap.add_argument("--profile", default="cpu", help="diffusion profile (default cpu)")
-    ap.add_argument("--set", action="append", metavar="FIELD=VALUE", help="diffusion profile override (repeatable)")
     ap.add_argument("--samples", type=int, default=10_000, help="samples per grid point")
     ap.add_argument("--eval", type=int, default=1000, help="rows per set simulated")
     ap.add_argument("--k", type=int, default=5)
