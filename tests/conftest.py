@@ -6,6 +6,17 @@ from pathlib import Path
 
 import pytest
 
+def pytest_configure(config):
+    """Every test process and the commands it starts share one JAX compilation cache (dmc.compile_cache),
+    kept in .pytest_cache between runs: the suite compiles the same tiny updates many times over."""
+    import os
+
+    from dmc import compile_cache
+
+    os.environ.setdefault("DMC_COMPILE_CACHE", str(Path(config.rootpath) / ".pytest_cache" / "jax-cache"))
+    compile_cache.enable()
+
+
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 OTDF = SHARED / "data" / "otdf"
 

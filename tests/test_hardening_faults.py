@@ -17,7 +17,6 @@ import pytest
 from dmc.cli import main
 from dmc.data import write_hdf5
 from dmc.data.validate import check_for_domain, check_pair
-from dmc.errors import DmcError
 from dmc.experiments.report import load_records, write_report
 from dmc.paths import NAME_MAX, STALE_AGE, TMP_SUFFIX, atomic_path, write_text_atomic
 from helpers import tiny
@@ -359,18 +358,22 @@ def test_the_same_file_as_source_and_target_warns_naming_it(tmp_path, capsys):
     assert rc == 0 and f"warning: {s}: the target is the same file as the source" in capsys.readouterr().err
 
 
-def test_dmc_run_warns_when_source_and_target_are_one_file(random_policy_files, monkeypatch, tmp_path, capsys):
-    import dmc.experiments
+def test_a_run_warns_when_source_and_target_are_one_dataset(random_policy_files, tmp_path, capsys):
+    # one file given twice, and a copy (the same rows in another file): both said before any stage runs
+    from dmc.experiments.pipeline import _load_datasets
+    from dmc.experiments.profiles import get_run_profile
+    from dmc.experiments.tasks import data_task
 
-    def stop(*a, **kw):
-        raise DmcError("stopped before the run")
-
-    monkeypatch.setattr(dmc.experiments, "run", stop)
     src = random_policy_files / "source.hdf5"
-    argv = _run_argv(random_policy_files, tmp_path)
-    argv[argv.index(random_policy_files / "target.hdf5")] = src
-    rc, err = _cli(capsys, *argv)
-    assert rc == 2 and f"[datasets] warning: {src}: the target is the same file as the source" in err, err
+    copy = tmp_path / "copy.hdf5"
+    copy.write_bytes(src.read_bytes())
+    for target, said in ((src, "is the same file as the source"), (copy, "has the same rows as the source")):
+        _load_datasets(data_task(src, target), get_run_profile("demo"), src, target, quiet=True)
+        err = capsys.readouterr().err
+        assert f"[datasets] warning: {target}: the target {said}" in err, err
+    other = random_policy_files / "target.hdf5"
+    _load_datasets(data_task(src, other), get_run_profile("demo"), src, other, quiet=True)
+    assert "warning" not in capsys.readouterr().err
 
 
 # ---- a curve whose steps run backwards --------------------------------------------------------------
@@ -384,3 +387,21 @@ def test_a_curve_whose_steps_run_backwards_is_left_out_with_a_reason(tmp_path):
     assert {r["algo"]: "curve" in r for r in runs} == {"iql": False, "dmc": True}  # its scores still count
     assert skipped == [{"from": str(tmp_path / "a.json"), "reason": "curve[1].step (100) is not after curve[0].step "
                         "(200): left out of the learning curves (its scores are counted)"}]
+
+
+def test_the_dataset_child_says_an_os_error_in_one_line_for_its_parent(tmp_path, monkeypatch):
+    # the child that makes a dataset on the reference kernels: a full disk or a read-only folder is
+    # written to its error file as one line (the parent raises it as a DmcError), not a traceback
+    from dmc.behavior import child
+
+    def full_disk(*a, **kw):
+        raise OSError(28, "No space left on device", str(tmp_path / "hopper.hdf5"))
+
+    monkeypatch.setattr(child, "on_reference", lambda: True)
+    monkeypatch.setattr("dmc.behavior.make.make_dataset", full_disk)
+    error = tmp_path / "error.txt"
+    args = {"domain": "hopper-source", "quality": "medium", "size": 10, "episodes": None, "seed": 0,
+            "out": str(tmp_path / "hopper.hdf5"), "summary": str(tmp_path / "summary.json"), "error": str(error)}
+    assert child.main([json.dumps(args)]) == 2
+    assert error.read_text() == f"{tmp_path / 'hopper.hdf5'}: No space left on device"
+    assert not (tmp_path / "summary.json").exists()

@@ -9,11 +9,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import os
 import sys
 
-from dmc import __version__
-from dmc.errors import DmcError
+from dmc import __version__, compile_cache
+from dmc.errors import DmcError, os_error_line
 
 # Modules whose ``register`` adds subcommands, in the order ``dmc --help`` lists them.
 COMMAND_MODULES = ["dmc.commands.domains", "dmc.commands.data", "dmc.commands.tasks", "dmc.commands.run",
@@ -33,24 +32,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def os_error(e: OSError) -> str:
-    """An ``OSError`` on one line: the path and the cause (``/data/runs: Read-only file system``). Files
-    written through ``dmc.paths.atomic_path`` are never half written, so the path is all a user needs."""
-    cause = os.strerror(e.errno) if isinstance(e.errno, int) else (str(e).splitlines() or [type(e).__name__])[0]
-    where = e.filename if e.filename is None or e.filename2 is None else f"{e.filename} -> {e.filename2}"
-    return f"{where}: {cause}" if where is not None else cause
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    compile_cache.enable()  # before anything compiles; its workers and children inherit it
     try:
         return int(args.func(args) or 0)
     except DmcError as e:
         print(f"dmc {args.command}: error: {e}", file=sys.stderr)
         return 2
     except OSError as e:  # the environment: a full disk, a read-only folder, a name too long for it
-        print(f"dmc {args.command}: error: {os_error(e)}", file=sys.stderr)
+        print(f"dmc {args.command}: error: {os_error_line(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)

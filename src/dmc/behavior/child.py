@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from dmc.behavior.kernels import REFERENCE, SWITCH, on_reference, openblas_kernels
-from dmc.errors import DmcError
+from dmc.errors import DmcError, os_error_line
 from dmc.process import end_with_parent
 
 
@@ -30,6 +30,9 @@ def main(argv: list[str]) -> int:
                                   seed=args["seed"], out=args["out"])
     except DmcError as e:
         error.write_text(str(e))
+        return 2
+    except OSError as e:  # a full disk, a read-only folder: one line for the parent to say, no traceback
+        error.write_text(os_error_line(e))
         return 2
     write_text_atomic(Path(args["summary"]), json.dumps(summary))
     return 0

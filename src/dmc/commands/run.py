@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 
 from dmc.commands import add_target_dir, non_negative_int, positive_int, print_json
 from dmc.errors import DmcError
@@ -94,11 +93,6 @@ def run_cmd(args) -> int:
         print_json(resolved_config(args.algo, profile))
         return 0
     quiet = args.quiet or args.json
-    if args.source and args.target:  # the pipeline checks each file for its role; the pair is checked here
-        from dmc.data.validate import check_pair
-
-        for warning in check_pair(args.source, args.target):
-            print(f"[datasets] warning: {warning}", file=sys.stderr, flush=True)
     task = args.task
     if task is None:  # data with no simulator
         from dmc.experiments.tasks import data_task

@@ -30,7 +30,7 @@ from dmc.agents.iql import iql_reward_scale
 from dmc.agents.learners import ResolvedLearner, resolve_learner
 from dmc.agents.state import LearnerState
 from dmc.agents.treatments import DROPPABLE, Treatment
-from dmc import checkpoint
+from dmc import checkpoint, compile_cache
 from dmc.data import Transitions, check_for_domain, concatenate, load, write_hdf5
 from dmc.data.load import dataset_location, dataset_sha256
 from dmc.data.obs_norm import ObsNormalizer
@@ -248,7 +248,7 @@ def _load_datasets(t: Task, p: RunProfile, source, target, quiet: bool, target_d
         data = _load_data_only(t, source, target)
         _say(quiet, f"[datasets] source {data['src_path']} ({len(data['src'])}), target {data['tar_path']} "
                     f"({len(data['tar'])}); no simulator")
-        return data
+        return _warn_one_dataset(data)
     tar, tar_path, tar_hash = _load_role(t.target_domain, t.target_quality, p, target, "target",
                                          target_dir=target_dir)
     if not use_source:
@@ -257,8 +257,18 @@ def _load_datasets(t: Task, p: RunProfile, source, target, quiet: bool, target_d
                 "hashes": {"source": None, "target": tar_hash}}
     src, src_path, src_hash = _load_role(t.source_domain, t.source_quality, p, source, "source")
     _say(quiet, f"[datasets] source {src_path} ({len(src)}), target {tar_path} ({len(tar)})")
-    return {"src": src, "tar": tar, "src_path": src_path, "tar_path": tar_path,
-            "hashes": {"source": src_hash, "target": tar_hash}}
+    return _warn_one_dataset({"src": src, "tar": tar, "src_path": src_path, "tar_path": tar_path,
+                              "hashes": {"source": src_hash, "target": tar_hash}})
+
+
+def _warn_one_dataset(data: dict) -> dict:
+    """Say (whatever ``quiet`` is) where the source and the target are one dataset: one file, or the same
+    rows in two files (``check_pair``). The Python API and the command line both come through here."""
+    from dmc.data.validate import check_pair
+
+    for warning in check_pair(data["src_path"], data["tar_path"], data["src"], data["tar"]):
+        print(f"[datasets] warning: {warning}", file=sys.stderr, flush=True)
+    return data
 
 
 def _load_role(domain: str, quality: str, p: RunProfile, given, role: str,
@@ -561,6 +571,7 @@ def run(task: "str | Task | None", algo: str = "dmc", profile: "str | RunProfile
     (else $DMC_TARGET_DIR, else $DMC_HOME/targets/otdf; see ``dmc.data.otdf``)."""
     from dmc.experiments.tracking import Tracker
 
+    compile_cache.enable()  # a further seed or task loads the programs this machine compiled before
     t = _task(task, source, target)
     a = get_algo(algo)
     p = a.profile(profile_with(profile, overrides))  # with the algorithm's fixed profile fields
