@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 
 from dmc.experiments.profiles import get_run_profile
-from dmc.experiments.report import _run_minutes, load_records, write_report
+from dmc.experiments.report import _headline, _run_minutes, load_records, write_report
 
 HOP, HOP_K = "hopper-gravity-m-m", "hopper-kinematic-m-m"
 
@@ -56,7 +56,8 @@ def test_the_page_shows_the_current_profiles_and_the_archive_the_others(tmp_path
     assert table[0] == "| Task | DmC | IQL | paper DmC | paper IQL |"
     assert table[2] == f"| {HOP} | **45.0 ± 5.0 (2)** | 12.0 ± 2.0 (2) | 30.6 ± 5.5 | 11.2 ± 1.1 |"
     assert f"| {HOP_K} | **20.0 ± 0.5† (1)** |" in md  # one seed: the error over its episodes, marked
-    assert "DmC is above IQL on 1 of 1 task" in md and "99.0" not in md  # cpu-v1 is in the archive only
+    assert "- DmC above IQL on 1 of 1 task (gravity 1 of 1); the paper: gravity 36 of 36, kinematic 35 of 36." in md
+    assert "99.0" not in md  # cpu-v1 is in the archive only
     assert "P(DmC > algorithm)" in md and "(results/report/figures/cpu-hopper-gravity-m-m-curves.png)" in md
     assert "- [Does DmC beat IQL?](docs/findings.md#does-dmc-beat-iql) On hopper, yes." in md
     assert "[archive.md](docs/archive.md)" in md
@@ -89,3 +90,20 @@ def test_a_diffusion_run_under_another_denoiser_budget_is_named_by_it():
     assert _defaults_label(rec("iql", before))["profile"] == "cpu"
     old = {"algo": "dmc", "profile": "cpu", "budgets": {"diffusion_overrides": before}}  # older defaults
     assert _defaults_label(old)["profile"] == "cpu-v2"
+
+
+def test_the_headline_claims_count_wins_per_shift_total_against_otdf_and_table_3s_order():
+    G, K = "walker2d-gravity-m-m", HOP_K
+    runs = [rec("dmc", 0, 40.0), rec("iql", 0, 10.0), rec("otdf", 0, 30.0),  # hopper-gravity: DmC wins
+            rec("dmc", 0, 5.0, task=G), rec("iql", 0, 20.0, task=G), rec("otdf", 0, 10.0, task=G),
+            rec("dmc-robust", 0, 25.0, task=K), rec("iql", 0, 20.0, task=K)]
+    lines = _headline(runs, "final")
+    assert "- DmC above IQL on 1 of 2 tasks (gravity 1 of 2); the paper: gravity 36 of 36, kinematic 35 of 36." in lines
+    assert ("- Total score, gravity shift, over the 2 tasks both have: DmC 45.0, OTDF 40.0, +12.5% against OTDF; "
+            "the paper: DmC 1632.7, 40.7% above OTDF (36 tasks).") in lines
+    assert "- dmc-robust above IQL on 1 of 1 task (kinematic 1 of 1)." in lines
+    assert "- Table 3's order (DARA, IGDF, OTDF, DmC-K): not run here on a common task." in lines
+    four = [rec(a, 0, v) for a, v in (("dara", 1.0), ("igdf", 2.0), ("dmc-k", 4.0))]
+    assert any(x.startswith("- Table 3's four, total over the 1 task all have: OTDF > dmc-k > IGDF > DARA (DARA 1.0, IGDF 2.0, OTDF 30.0, dmc-k 4.0)")
+               for x in _headline(runs + four, "final"))
+    assert _headline([rec("iql", 0, 1.0)], "final") == []

@@ -1013,24 +1013,56 @@ def _task_table(profile: str, shift: str, group: list[dict], variant: str) -> li
     return [f"### {profile}: {shift} shift", ""] + _md_rows(header, rows) + [""]
 
 
-def _wins(group: list[dict], variant: str) -> str | None:
-    """DmC's per-task wins over each other algorithm by the mean, and its total against OTDF's."""
+# the paper's own headline numbers (its Section 5.2 text and Table 3), stated beside ours
+PAPER_WINS_OVER_IQL = {"gravity": (36, 36), "kinematic": (35, 36)}
+PAPER_TOTALS = {"gravity": "DmC 1632.7, 40.7% above OTDF (36 tasks)", "kinematic": "DmC 1902.2, OTDF 1547.6 (36 tasks)"}
+TABLE3 = ("dara", "igdf", "otdf", "dmc-k")  # Table 3: DmC-K against the baselines with learned gap estimators
+
+
+def _headline(group: list[dict], variant: str) -> list[str]:
+    """The paper's headline claims, one line each, with our number (docs/protocol.md, "Metrics"): wins of DmC
+    (and dmc-robust) over IQL and every other algorithm by the per-task mean, the total against OTDF's per
+    shift, and the order of Table 3's four where they were run. Empty without DmC records."""
     means: dict[tuple, float] = {}
     for (_, task, algo), recs in _groups(group):
         if (c := _cell(recs, variant)) is not None:
             means[task, algo] = c[0]
-    if not any(a == "dmc" for _, a in means):
-        return None
-    parts = []
-    for other in sorted({a for _, a in means} - {"dmc"}, key=_page_key):
-        both = [t for t, a in means if a == "dmc" and (t, other) in means]
-        if both:
-            wins = sum(means[t, "dmc"] > means[t, other] for t in both)
-            parts.append(f"above {DISPLAY.get(other, other)} on {wins} of {_n(len(both), 'task')}")
+    ours = [a for a in ("dmc", "dmc-robust") if any(x == a for _, x in means)]
+    if not ours:
+        return []
+    shift = {t: _task_info(t)["shift"] for t, _ in means}
+    lines = []
+    for mine in ours:
+        name = DISPLAY.get(mine, mine)
+        for other in sorted({a for _, a in means} - {mine}, key=_page_key):
+            both = [t for t, a in means if a == mine and (t, other) in means]
+            if not both:
+                continue
+            by_shift = {s: [t for t in both if shift[t] == s] for s in sorted({shift[t] for t in both}, key=_shift_key)}
+            count = "; ".join(f"{s} {sum(means[t, mine] > means[t, other] for t in ts)} of {len(ts)}"
+                              for s, ts in by_shift.items())
+            line = (f"- {name} above {DISPLAY.get(other, other)} on "
+                    f"{sum(means[t, mine] > means[t, other] for t in both)} of {_n(len(both), 'task')} ({count})")
+            if other == "iql" and mine == "dmc":
+                line += "; the paper: " + ", ".join(f"{s} {w} of {n}" for s, (w, n) in PAPER_WINS_OVER_IQL.items())
+            lines.append(line + ".")
             if other == "otdf":
-                parts.append(f"total over those {len(both)}: DmC {sum(means[t, 'dmc'] for t in both):.1f}, "
-                             f"OTDF {sum(means[t, 'otdf'] for t in both):.1f}")
-    return f"By the per-task mean (no interval: see the aggregates), DmC is {'; '.join(parts)}." if parts else None
+                for s, ts in by_shift.items():
+                    a, b = sum(means[t, mine] for t in ts), sum(means[t, "otdf"] for t in ts)
+                    rel = f", {100 * (a / b - 1):+.1f}% against OTDF" if b > 0 else ""
+                    lines.append(f"- Total score, {s} shift, over the {_n(len(ts), 'task')} both have: {name} "
+                                 f"{a:.1f}, OTDF {b:.1f}{rel}; the paper: {PAPER_TOTALS.get(s, 'not stated')}.")
+    common = [t for t in {t for t, _ in means} if all((t, a) in means for a in TABLE3)]
+    if common:
+        totals = {a: sum(means[t, a] for t in common) for a in TABLE3}
+        lines.append(f"- Table 3's four, total over the {_n(len(common), 'task')} all have: {_order(totals)} "
+                     f"({', '.join(f'{DISPLAY.get(a, a)} {v:.1f}' for a, v in totals.items())}); the paper (its "
+                     "me-* and mr-* source groups): DmC-K or OTDF first, DARA and IGDF last in every group.")
+    else:
+        lines.append("- Table 3's order (DARA, IGDF, OTDF, DmC-K): not run here on a common task.")
+    return ["### Headline claims of the paper, with our number", "",
+            "By the per-task mean of the score above (no interval: see the aggregates); a task counts once "
+            "both algorithms have a record on it.", "", *lines, ""]
 
 
 def _metrics_table(aggs: list[dict], profile: str) -> list[str]:
@@ -1085,8 +1117,7 @@ def _page(runs, failed, skipped, aggs, figures, *, protocol=None, archive_link=N
         for shift, in_shift in groupby(sorted(group, key=lambda r: _shift_key(_task_info(r["task"])["shift"])),
                                        key=lambda r: _task_info(r["task"])["shift"]):
             lines += _task_table(profile, shift, list(in_shift), v)
-        if (wins := _wins(group, v)) is not None:
-            lines += [wins, ""]
+        lines += _headline(group, v)
     if aggs:
         lines += ["## Aggregates", "", _aggregate_note(aggs), ""]
         for profile in profiles:
