@@ -37,6 +37,9 @@ def test_a_tiny_iql_run_beats_the_random_policy(files, tmp_path):
     assert rec["normalized_score"]["best"] > rand["normalized"] + 1.0, (rec["normalized_score"], rand)
     saved = json.loads((tmp_path / f"hopper-gravity-m-m-iql-{p.name}-s0" / "result.json").read_text())
     assert saved["normalized_score"] == rec["normalized_score"] and len(saved["curve"]) == 2
+    # each evaluation row keeps the learner's diagnostics beside the scores (the report's DmC table reads them)
+    assert all({"source_normalized", "actor_std", "omega_mean", "omega_kept", "synthetic_share_kept"} <= set(r)
+               for r in saved["curve"])
     assert set(saved["stage_seconds"]) >= {"datasets", "scores", "prior", "train"}
 
 

@@ -107,3 +107,19 @@ def test_the_headline_claims_count_wins_per_shift_total_against_otdf_and_table_3
     assert any(x.startswith("- Table 3's four, total over the 1 task all have: OTDF > dmc-k > IGDF > DARA (DARA 1.0, IGDF 2.0, OTDF 30.0, dmc-k 4.0)")
                for x in _headline(runs + four, "final"))
     assert _headline([rec("iql", 0, 1.0)], "final") == []
+
+
+def test_the_diagnostics_table_shows_each_dmc_cell_beside_iql_with_its_last_row():
+    from dmc.experiments.report import _diagnostics_table
+
+    diag = {"source_normalized": 50.0, "actor_std": 0.1, "omega_mean": 0.4, "omega_kept": 0.5,
+            "synthetic_share_kept": 0.9}
+    a, b = rec("dmc", 0, 10.0), rec("dmc", 1, 20.0)
+    for r, scale in ((a, 1.0), (b, 3.0)):
+        r["curve"][-1].update({k: v * scale for k, v in diag.items()})
+    old = rec("dmc-robust", 0, 5.0)  # a record from before the diagnostics: its score only
+    lines = _diagnostics_table([a, b, old, rec("iql", 0, 12.0)], "final")
+    assert lines[0] == "### DmC's diagnostics at the last evaluation"
+    assert f"| {HOP} | DmC | 15.0 ± 5.0 (2) | 12.0 ± 0.5† (1) | 100.00 | 0.20 | 0.80 | 1.00 | 1.80 |" in lines
+    assert f"| {HOP} | dmc-robust | 5.0 ± 0.5† (1) | 12.0 ± 0.5† (1) | – | – | – | – | – |" in lines
+    assert _diagnostics_table([rec("iql", 0, 1.0)], "final") == []

@@ -439,10 +439,7 @@ def _record(t: Task, a: Algo, p: RunProfile, data: dict, prep: Prepared, res: Tr
         "algo_fields": {"estimator": a.estimator, "diffusion": a.diffusion, "guidance": a.guidance,
                         "diffusion_estimator": a.diffusion_estimator, "prior_trained": a.prior_trained},
         "normalized_score": res.normalized_score,
-        "curve": [{k: r[k] for k in ("step", "normalized", "return_mean", "source_normalized",
-                                     "source_return_mean", "length_mean", "falls",
-                                     "target_action_mse") if k in r}
-                  for r in res.curve],
+        "curve": [{k: r[k] for k in CURVE_KEYS if k in r} for r in res.curve],
         "score_histograms": score_histograms(prep.scores, prep.source.synthetic_scores, a.estimator),
         "stage_seconds": seconds, "inputs": prep.hashes, "source_file": None if data["src_path"] is None else str(data["src_path"]),
         "target_file": str(data["tar_path"]), "physics": _physics(t), "dmc_version": __version__, "stamp": stamp(),
@@ -492,6 +489,11 @@ def final_evaluation(out: Path, episodes: int) -> dict:
 
 NO_SIMULATOR = "none: no simulator for this data (a run without --task); the curve holds offline diagnostics"
 # a data-only run's curve: Q and V on the source and target rows, how far the policy acts from each dataset
+# an evaluation row of the record: the scores in both simulators, and the learner's diagnostics of that
+# chunk that say why a cross-domain run scores what it does (the policy's sigma, the source weights omega,
+# the kept share of source rows and the synthetic share of those; the prior's log-likelihood)
+CURVE_KEYS = ("step", "normalized", "return_mean", "source_normalized", "source_return_mean", "length_mean", "falls",
+              "target_action_mse", "actor_std", "omega_mean", "omega_kept", "synthetic_share_kept", "prior_log_lik")
 OFFLINE_KEYS = ("step", "q_tar", "v_tar", "q_src", "v_src", "target_action_mse", "source_action_mse")
 
 

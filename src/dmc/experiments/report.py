@@ -1065,6 +1065,40 @@ def _headline(group: list[dict], variant: str) -> list[str]:
             "both algorithms have a record on it.", "", *lines, ""]
 
 
+DIAGNOSTICS = (("source_normalized", "source simulator"), ("actor_std", "σ"), ("omega_mean", "ω mean"),
+               ("omega_kept", "kept share"), ("synthetic_share_kept", "synthetic share of kept"))
+
+
+def _diagnostics_table(group: list[dict], variant: str) -> list[str]:
+    """For every DmC-family cell, beside its score and IQL's, the learner's diagnostics at the last
+    evaluation (mean over seeds): the score of the same policy in the source simulator, the policy's σ,
+    the source weights ω, the share of sampled source rows kept, the synthetic share of those. Where DmC
+    loses, these say whether the source pulled the policy (a high source-simulator score), the filter
+    kept mostly synthetic rows, or the policy collapsed (σ). Records from before 2026-12-22 carry only
+    the source-simulator score."""
+    cells: dict[tuple, list[dict]] = {}
+    for (_, task, algo), recs in _groups(group):
+        cells[task, algo] = recs
+    rows = []
+    for (task, algo), recs in sorted(cells.items(), key=lambda kv: (_task_info(kv[0][0])["order"], _page_key(kv[0][1]))):
+        if algo not in ("dmc", "dmc-robust"):
+            continue
+        mine, iql = _cell(recs, variant), _cell(cells.get((task, "iql"), []), variant)
+        diag = []
+        for key, _ in DIAGNOSTICS:
+            values = [r["curve"][-1][key] for r in recs if r.get("curve") and key in r["curve"][-1]]
+            diag.append(f"{np.mean(values):.2f}" if values else "–")
+        rows.append([task, DISPLAY.get(algo, algo), _cell_text(mine), _cell_text(iql), *diag])
+    if not rows:
+        return []
+    header = ["Task", "Algorithm", "score", "IQL", *(label for _, label in DIAGNOSTICS)]
+    return ["### DmC's diagnostics at the last evaluation", "",
+            "Mean over seeds of the last evaluation's row: the same policy's normalised score in the source simulator, "
+            "and the means over the last 5k learner steps of the policy's σ, the source weights ω, the share of "
+            "sampled source rows kept by the filter, and the synthetic share of those kept.", ""] \
+        + _md_rows(header, rows) + [""]
+
+
 def _metrics_table(aggs: list[dict], profile: str) -> list[str]:
     """Each algorithm's overall IQM under each metric: how much the choice of metric changes the picture."""
     overall = {g["variant"]: g for g in aggs if g["profile"] == profile and g["scope"] == "overall"}
@@ -1118,6 +1152,7 @@ def _page(runs, failed, skipped, aggs, figures, *, protocol=None, archive_link=N
                                        key=lambda r: _task_info(r["task"])["shift"]):
             lines += _task_table(profile, shift, list(in_shift), v)
         lines += _headline(group, v)
+        lines += _diagnostics_table(group, v)
     if aggs:
         lines += ["## Aggregates", "", _aggregate_note(aggs), ""]
         for profile in profiles:
