@@ -6,7 +6,7 @@ from pathlib import Path
 
 
 def fake_run(task, algo, profile, seed, runs_dir, name, quiet=True, wandb=False, publish=None, source=None, target=None,
-             target_dir=None):
+             target_dir=None, log_every=None):
     folder = Path(runs_dir) / name
     folder.mkdir(parents=True, exist_ok=True)
     attempts = folder / "attempts"
@@ -26,6 +26,6 @@ def fake_run(task, algo, profile, seed, runs_dir, name, quiet=True, wandb=False,
     score = 10.0 * seed + len(task)
     return {"task": task, "algo": algo, "seed": seed, "profile": profile.name,
             "normalized_score": {"last": score, "best": score + 1}, "curve": [{"step": 1, "normalized": score}],
-            "pid": os.getpid(), "given": [source, target], "target_dir": target_dir, "xla_flags": os.environ.get("XLA_FLAGS", ""), "budgets": json.loads("{}"),
+            "pid": os.getpid(), "given": [source, target], "target_dir": target_dir, "log_every": log_every, "xla_flags": os.environ.get("XLA_FLAGS", ""), "budgets": json.loads("{}"),
             "affinity": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
             "mem_fraction": os.environ.get("XLA_PYTHON_CLIENT_MEM_FRACTION")}

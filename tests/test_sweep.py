@@ -165,6 +165,19 @@ def test_target_dir_reaches_every_run_and_a_missing_folder_is_refused(tmp_path):
         make_spec(tasks="t-a", algos=["ok"], target_dir=str(tmp_path / "nope"))
 
 
+def test_log_every_reaches_every_run_only_where_it_is_set(tmp_path):
+    for given, got in ((None, None), (250, 250)):
+        out = tmp_path / f"s{given}"
+        spec = make_spec(tasks="t-a", algos=["ok"], seeds="0", out=str(out), profile="demo", workers=1,
+                         **({} if given is None else {"log_every": given}))
+        run_sweep(spec, quiet=True, runner=FAKE)
+        (rec,) = [r for r in lines(out) if r.get("status") != "failed"]
+        assert rec["log_every"] == got  # unset: the runner's own default, so a custom runner need not take it
+    for bad in (0, -5, 2.5, "10", True):
+        with pytest.raises(DmcError, match="log_every must be a whole number"):
+            make_spec(tasks="t-a", algos=["ok"], log_every=bad)
+
+
 def test_the_grid_runs_seed_major_so_no_worker_waits_on_a_shared_stage(tmp_path):
     from dmc.experiments.sweep import make_spec, plan
 

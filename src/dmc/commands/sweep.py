@@ -12,7 +12,7 @@ def _csv(text: str | None):
 def register(sub) -> None:
     p = sub.add_parser("sweep", help="run a grid of tasks x algos x seeds (resumable; local processes or Ray)")
     p.add_argument("config", nargs="?", help="sweep YAML (keys: tasks, algos, seeds, profile, set, out, backend, "
-                   "address, workers, threads, retries, wandb, publish, target_dir, data: {task: {source: F, target: F}}); "
+                   "address, workers, threads, retries, wandb, publish, target_dir, log_every, data: {task: {source: F, target: F}}); "
                    "flags override it")
     p.add_argument("--tasks", help="comma-separated, e.g. hopper-gravity-m-m,walker2d-kinematic-m-e")
     p.add_argument("--algos", help="comma-separated, e.g. dmc,iql,otdf")
@@ -24,6 +24,8 @@ def register(sub) -> None:
     p.add_argument("--workers", type=int, help="concurrent runs (default: cores // threads)")
     p.add_argument("--threads", type=int, help="CPU threads per run (default 1)")
     p.add_argument("--retries", type=int, help="retries of a failed run (default 1)")
+    p.add_argument("--log-every", type=int, metavar="N",
+                   help="training losses every N learner steps in each run's TensorBoard log (default 1000)")
     p.add_argument("--out", help="sweep folder: runs/, results.jsonl, sweep.json (default sweeps/sweep)")
     p.add_argument("--publish", metavar="DIR", help="also write each finished record to DIR/<profile>/<name>.json")
     add_target_dir(p)
@@ -44,7 +46,7 @@ def run_cmd(args) -> int:
     flags = {"tasks": _csv(args.tasks), "algos": _csv(args.algos), "seeds": _csv(args.seeds),
              "profile": args.profile, "overrides": args.set, "backend": args.backend, "address": args.address,
              "workers": args.workers, "threads": args.threads, "retries": args.retries, "out": args.out,
-             "wandb": args.wandb, "publish": args.publish, "target_dir": args.target_dir}
+             "wandb": args.wandb, "publish": args.publish, "target_dir": args.target_dir, "log_every": args.log_every}
     if args.config:
         spec = load_config(args.config, **flags)
     else:

@@ -52,6 +52,7 @@ class SweepSpec:
     publish: str | None = None  # also write each finished record to <publish>/<profile>/<name>.json
     data: tuple = ()  # ((task, "source" | "target", file), ...): given datasets instead of made ones
     target_dir: str | None = None  # folder of the published OTDF target files (as dmc run --target-dir)
+    log_every: int | None = None  # training losses every N learner steps (None: dmc run's default, 1000)
 
 
 @dataclass(frozen=True)
@@ -68,6 +69,7 @@ class Job:
     target: str | None = None
     runner: Callable | None = None  # a module-level function with pipeline.run's signature (None: pipeline.run)
     target_dir: str | None = None
+    log_every: int | None = None  # passed on only where set, so a custom runner need not take it
 
     @property
     def profile_name(self) -> str:  # the profile renamed by its overrides (cpu+3d18ce)
@@ -147,7 +149,8 @@ def _data_items(data, source: str) -> tuple:
 
 def load_config(path: "str | os.PathLike", **flags) -> SweepSpec:
     """A sweep from a YAML file (keys: tasks, algos, seeds, profile, set, out, backend, address,
-    workers, threads, retries, wandb, publish, data); ``flags`` that are not None override the file.
+    workers, threads, retries, wandb, publish, target_dir, log_every, data); ``flags`` that are not None
+    override the file.
     ``data: {task: {source: FILE, target: FILE}}`` gives a task's datasets (e.g. the published target
     files) instead of making them; relative paths are taken from the config file's folder.
     ``out`` and ``publish`` in the file must be relative folders without ``..`` or hidden parts (a
@@ -268,6 +271,9 @@ def make_spec(source: str = "sweep", **kw) -> SweepSpec:
             raise DmcError(f"{source}: {key} must be ≥ {1 if key == 'threads' else 0}")
     if spec.workers is not None and spec.workers < 1:
         raise DmcError(f"{source}: workers must be ≥ 1")
+    if spec.log_every is not None and (isinstance(spec.log_every, bool) or not isinstance(spec.log_every, int)
+                                       or spec.log_every < 1):
+        raise DmcError(f"{source}: log_every must be a whole number of learner steps ≥ 1, got {spec.log_every!r}")
     if spec.target_dir is not None and not (isinstance(spec.target_dir, str) and Path(spec.target_dir).is_dir()):
         raise DmcError(f"{source}: target_dir {spec.target_dir!r} is not a folder (of the published OTDF target "
                        "files; fill one with dmc data fetch otdf)")
@@ -300,7 +306,7 @@ def plan(spec: SweepSpec, runner: Callable | None = None) -> list[Job]:
             raise DmcError(f"sweep data: {task} {role} file {path} does not exist")
         files[task, role] = str(path)
     jobs = [Job(t, a, s, spec.profile, spec.overrides, runs_dir, spec.wandb, spec.publish,
-                files.get((t, "source")), files.get((t, "target")), runner, spec.target_dir)
+                files.get((t, "source")), files.get((t, "target")), runner, spec.target_dir, spec.log_every)
             for s in spec.seeds for t in spec.tasks for a in spec.algos]  # seed-major, see below
     # seed-major: every task's first seed runs before any second seed, so that under stages_per=task a
     # worker never waits on the stage lock while another worker makes the stages its seed shares
@@ -319,8 +325,8 @@ def execute(job: Job) -> dict:
     from dmc.experiments.profiles import get_run_profile, parse_run_overrides
 
     profile = get_run_profile(job.profile, **parse_run_overrides(list(job.overrides), job.profile))
-    given = {k: v for k, v in (("source", job.source), ("target", job.target), ("target_dir", job.target_dir))
-             if v is not None}
+    given = {k: v for k, v in (("source", job.source), ("target", job.target), ("target_dir", job.target_dir),
+                               ("log_every", job.log_every)) if v is not None}
     runner = job.runner
     if runner is None:
         from dmc.experiments.pipeline import run as runner
