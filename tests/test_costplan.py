@@ -10,10 +10,12 @@ from dmc.experiments.profiles import get_run_profile
 from dmc.experiments.sweep import make_spec, plan
 
 
-def _record(folder, task, algo, seed, **stages):
-    rec = {"task": task, "algo": algo, "seed": seed, "profile": "cpu", "budgets": {"iql_steps": 60000},
-           "stage_seconds": stages}
-    (folder / f"{task}-{algo}-s{seed}.json").write_text(json.dumps(rec))
+def _record(folder, task, algo, seed, diffusion_steps=None, **stages):
+    budgets = {"iql_steps": 60000}
+    if diffusion_steps is not None:
+        budgets.update(diffusion="cpu", diffusion_overrides={"train_steps": diffusion_steps})
+    rec = {"task": task, "algo": algo, "seed": seed, "profile": "cpu", "budgets": budgets, "stage_seconds": stages}
+    (folder / f"{task}-{algo}-s{seed}-{diffusion_steps}.json").write_text(json.dumps(rec))
 
 
 def test_the_plan_counts_shared_work_once_and_skips_what_is_done(tmp_path):
@@ -56,3 +58,20 @@ def test_sweep_plan_prints_and_runs_nothing(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "2 runs to go" in text and "2.0 core-hours" in text
     assert not (out / "runs").exists()
+
+
+def test_the_diffusion_stage_is_scaled_to_the_jobs_denoiser_steps_where_no_record_has_them(tmp_path):
+    recs = tmp_path / "records"
+    recs.mkdir()
+    _record(recs, "hopper-gravity-m-m", "dmc", 0, diffusion_steps=10000, scores=60, diffusion=600, prior=200,
+            train=1000)
+    spec = make_spec("test", tasks=["hopper-gravity-m-m"], algos=["dmc"], seeds=[0], out=str(tmp_path / "sweep"))
+    cpu = get_run_profile("cpu")  # its denoiser trains 30k steps
+    (job,) = predict(plan(spec), cpu, [recs])["jobs"]
+    assert job["seconds"] == 60 + 3 * 600 + 200 + 1000
+    assert job["basis"].endswith("; diffusion scaled from 10000-step records to 30000")
+    # a record of the job's own budget is used as it is, and the others are not mixed in
+    _record(recs, "hopper-gravity-m-m", "dmc", 0, diffusion_steps=30000, scores=60, diffusion=1500, prior=200,
+            train=1000)
+    (job,) = predict(plan(spec), cpu, [recs])["jobs"]
+    assert job["seconds"] == 60 + 1500 + 200 + 1000 and "scaled" not in job["basis"]

@@ -8,6 +8,9 @@ record of that step count. Shared work is counted once: the source dataset of a 
 grid (the largest ``datasets`` time seen for that robot: a made source, not a cached one), and under
 ``stages_per="task"`` the cached stages (scores, diffusion, prior) once per (task, algorithm), by
 its first seed. Jobs whose ``result.json`` or published record exists are done and cost nothing.
+The diffusion stage comes from records of the job's own denoiser training steps where there are any;
+else from the others' scaled by the ratio of training steps (an upper bound: the sampling in that
+stage does not scale), and the job's basis says so.
 """
 
 from __future__ import annotations
@@ -45,6 +48,18 @@ def _steps(rec: dict):
     return (rec.get("budgets") or {}).get("iql_steps")
 
 
+def _diffusion_steps(budgets: dict | None):
+    """The denoiser's training steps of a profile's budgets (its diffusion profile with its overrides);
+    None where the budgets do not say (records from before they named the diffusion profile)."""
+    from dmc.diffusion.profiles import PROFILES
+
+    budgets = budgets or {}
+    steps = (budgets.get("diffusion_overrides") or {}).get("train_steps")
+    if steps is None and budgets.get("diffusion") in PROFILES:
+        steps = PROFILES[budgets["diffusion"]].train_steps
+    return steps if isinstance(steps, int) else None
+
+
 def _kind(algo: str):
     """What drives an algorithm's cost: diffusion or not, the source or not, a gap estimator or not."""
     from dmc.experiments.algos import ALGOS
@@ -65,7 +80,7 @@ class CostModel:
         self.by_key: dict[tuple, list[dict]] = defaultdict(list)
         self.making: dict[str, float] = defaultdict(float)
         for r in records:
-            s = r["stage_seconds"]
+            s = {**r["stage_seconds"], "_diffusion_steps": _diffusion_steps(r.get("budgets"))}
             self.by_key[_robot(r["task"]), r["algo"], _steps(r)].append(s)
             self.by_key[_robot(r["task"]), _kind(r["algo"]), _steps(r)].append(s)
             self.by_key[None, r["algo"], _steps(r)].append(s)
@@ -73,7 +88,7 @@ class CostModel:
             self.making[_robot(r["task"])] = max(self.making[_robot(r["task"])], float(s.get("datasets", 0) or 0))
         self.n = len(records)
 
-    def stages(self, task: str, algo: str, steps) -> tuple[dict, str]:
+    def stages(self, task: str, algo: str, steps, diffusion_steps=None) -> tuple[dict, str]:
         """Median seconds of each stage for this job, and which records they come from."""
         for key, what in (((_robot(task), algo, steps), "same robot and algorithm"),
                           ((_robot(task), _kind(algo), steps), "same robot, an algorithm of the same kind"),
@@ -81,9 +96,29 @@ class CostModel:
                           ((None, None, steps), "any record of this step count")):
             rows = self.by_key.get(key)
             if rows:
-                names = {k for r in rows for k in r}
-                return {k: _median(r.get(k) for r in rows) for k in names}, f"{what} ({len(rows)} records)"
+                names = {k for r in rows for k in r if not k.startswith("_")}
+                med = {k: _median(r.get(k) for r in rows) for k in names}
+                basis = f"{what} ({len(rows)} records)"
+                if "diffusion" in med and diffusion_steps is not None:
+                    med["diffusion"], note = _diffusion_seconds(rows, diffusion_steps)
+                    basis += note
+                return med, basis
         return {}, "no record"
+
+
+def _diffusion_seconds(rows: list[dict], steps: int) -> tuple[float, str]:
+    """The diffusion stage of a job whose denoiser trains ``steps`` steps: the median of the records
+    with that many, else of the others scaled by steps / theirs (said in the basis)."""
+    timed = [r for r in rows if isinstance(r.get("diffusion"), (int, float)) and r["diffusion"] > 0]
+    same = [r["diffusion"] for r in timed if r.get("_diffusion_steps") == steps]
+    if same:
+        return _median(same), ""
+    known = [r for r in timed if r.get("_diffusion_steps")]
+    if not known:
+        return _median(r.get("diffusion") for r in rows), ""
+    theirs = sorted({r["_diffusion_steps"] for r in known})
+    return (_median(r["diffusion"] * steps / r["_diffusion_steps"] for r in known),
+            f"; diffusion scaled from {'/'.join(map(str, theirs))}-step records to {steps}")
 
 
 def predict(jobs, profile, paths) -> dict:
@@ -94,7 +129,7 @@ def predict(jobs, profile, paths) -> dict:
     rows, paid_stages, paid_robots = [], set(), set()
     for job in sorted(jobs, key=lambda j: j.seed):  # a task's first seed pays its stages
         done = (job.folder / "result.json").exists() or job.published_record() is not None
-        med, basis = model.stages(job.task, job.algo, profile.iql_steps)
+        med, basis = model.stages(job.task, job.algo, profile.iql_steps, _diffusion_steps(profile.budgets()))
         seconds = 0.0
         if not done:
             seconds += med.get("train", 0.0)
@@ -116,8 +151,12 @@ def format_plan(plan: dict) -> str:
         n = sum(1 for j in plan["jobs"] if j["name"].startswith(task + "-") and not j["done"])
         lines.append(f"  {task:28s} {n:3d} runs to go  {s / 3600:6.2f} core-hours")
     todo = sum(1 for j in plan["jobs"] if not j["done"])
-    guesses = sorted({j["basis"] for j in plan["jobs"] if not j["done"] and not j["basis"].startswith("same robot")})
+    guesses = sorted({j["basis"].split("; ", 1)[0] for j in plan["jobs"]
+                      if not j["done"] and not j["basis"].startswith("same robot")})
+    scaled = sorted({j["basis"].split("; ", 1)[1] for j in plan["jobs"] if not j["done"] and "; diffusion scaled" in j["basis"]})
     lines.append(f"  in all: {todo} runs to go, {plan['core_hours']:.1f} core-hours")
     for g in guesses:
         lines.append(f"  (some jobs have no record of their own robot and algorithm: {g})")
+    for g in scaled:
+        lines.append(f"  (some jobs have no record of their denoiser's training steps: {g}, an upper bound)")
     return "\n".join(lines)
