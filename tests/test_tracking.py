@@ -29,3 +29,38 @@ def test_wandb_without_the_package_says_how_to_install_it(tmp_path, monkeypatch)
     monkeypatch.setitem(sys.modules, "wandb", None)  # makes `import wandb` raise ImportError
     with pytest.raises(DmcError, match=r"pip install 'dmc\[wandb\]'"):
         Tracker(tmp_path, "run", {}, wandb=True)
+
+
+def test_a_full_disk_in_the_event_writer_names_the_runs_tb_folder(tmp_path, monkeypatch):
+    from dmc.errors import os_error_line
+
+    t = Tracker(tmp_path, "run", {})
+
+    def full(*a, **kw):
+        raise OSError(28, "No space left on device")  # what the writer raises: no file named
+
+    monkeypatch.setattr(t.tb, "add_scalar", full)
+    for call in (lambda: t.log({"step": 1, "normalized": 1.0}), lambda: t.log_losses([(1, {"q_loss": 0.5})])):
+        with pytest.raises(OSError) as e:
+            call()
+        assert os_error_line(e.value) == f"{tmp_path / 'tb'}: No space left on device"
+    monkeypatch.undo()
+    t.close()
+
+
+def test_a_full_disk_while_a_sweep_appends_its_results_names_the_file(tmp_path, monkeypatch):
+    import os
+
+    from dmc.errors import os_error_line
+    from dmc.experiments.sweep import _append
+
+    path = tmp_path / "results.jsonl"
+    _append(path, {"run": "a"})
+
+    def full(fd):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", full)
+    with pytest.raises(OSError) as e:
+        _append(path, {"run": "b"})
+    assert os_error_line(e.value) == f"{path}: No space left on device"

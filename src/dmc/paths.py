@@ -34,6 +34,18 @@ def dmc_home() -> Path:
 
 
 @contextlib.contextmanager
+def naming(path: "str | os.PathLike"):
+    """An ``OSError`` raised inside that names no file (a write or an fsync on a full disk, TensorBoardX's
+    event writer) names ``path``: the one-line error the CLI prints then says where."""
+    try:
+        yield
+    except OSError as e:
+        if e.filename is not None or not isinstance(e.errno, int):
+            raise
+        raise OSError(e.errno, e.strerror or os.strerror(e.errno), str(path)) from e
+
+
+@contextlib.contextmanager
 def atomic_path(path: "str | os.PathLike"):
     """Yield a temp path in the same folder; on success fsync it and rename it over ``path``.
 

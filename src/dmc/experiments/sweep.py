@@ -27,7 +27,7 @@ from typing import Callable
 
 from dmc.errors import DmcError
 from dmc.names import check_name
-from dmc.paths import FolderBusy, NotReadable, folder_lock, read_bounded, write_text_atomic
+from dmc.paths import FolderBusy, NotReadable, folder_lock, naming, read_bounded, write_text_atomic
 from dmc.process import end_with_parent
 
 BACKENDS = ("local", "ray")
@@ -411,7 +411,7 @@ def _append(path: Path, record: dict) -> None:
         with open(path, "rb") as f:
             f.seek(-1, os.SEEK_END)
             torn = f.read(1) != b"\n"
-    with open(path, "a") as f:
+    with naming(path), open(path, "a") as f:  # a full disk names the file
         f.write(("\n" if torn else "") + json.dumps(record, default=float) + "\n")
         f.flush()
         os.fsync(f.fileno())

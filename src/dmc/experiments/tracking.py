@@ -15,6 +15,7 @@ import os
 from pathlib import Path
 
 from dmc.errors import DmcError
+from dmc.paths import naming
 
 
 class Tracker:
@@ -40,8 +41,9 @@ class Tracker:
         for step, values in points:
             scalars = {k: float(v) for k, v in values.items()}
             self.per_segment.update(scalars)
-            for key, value in scalars.items():
-                self.tb.add_scalar(f"train/{key}", value, int(step))
+            with naming(self.folder / "tb"):  # the event writer's errors name no file
+                for key, value in scalars.items():
+                    self.tb.add_scalar(f"train/{key}", value, int(step))
             if self.wandb is not None:
                 self.wandb.log(scalars, step=int(step))
 
@@ -49,9 +51,10 @@ class Tracker:
         step = int(row["step"])
         scalars = {k: float(v) for k, v in row.items()
                    if k != "step" and k not in self.per_segment and isinstance(v, (int, float))}
-        for key, value in scalars.items():
-            self.tb.add_scalar(f"eval/{key}" if _is_eval(key) else f"train/{key}", value, step)
-        self.tb.flush()
+        with naming(self.folder / "tb"):  # the event writer's errors name no file
+            for key, value in scalars.items():
+                self.tb.add_scalar(f"eval/{key}" if _is_eval(key) else f"train/{key}", value, step)
+            self.tb.flush()
         if self.wandb is not None:
             self.wandb.log(scalars, step=step)
 
