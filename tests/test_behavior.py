@@ -104,6 +104,16 @@ def test_same_seed_same_bytes(weights, tmp_path):
     assert a.read_bytes() == b.read_bytes() != c.read_bytes()
 
 
+def test_a_progress_bar_shows_each_policy_and_changes_no_byte(weights, tmp_path, capfd):
+    # the bar goes to stderr (from the child on the reference kernels, where there is one)
+    a, _ = make_dataset("hopper-source", "medium-expert", size=200, seed=3, out=tmp_path / "a.hdf5")
+    assert "hopper-source medium" not in capfd.readouterr().err
+    b, _ = make_dataset("hopper-source", "medium-expert", size=200, seed=3, out=tmp_path / "b.hdf5", progress=True)
+    err = capfd.readouterr().err
+    assert "hopper-source medium: 100%" in err and "hopper-source expert: 100%" in err and "100/100" in err
+    assert a.read_bytes() == b.read_bytes()
+
+
 def test_default_path_names_the_resolved_amount(tmp_path, monkeypatch):
     """The CLI (which resolves the D4RL size) and the pipeline (which passes None) share a cache file."""
     from dmc.behavior.make import default_path

@@ -27,7 +27,7 @@ def main(argv: list[str]) -> int:
 
     try:
         _, summary = make_dataset(args["domain"], args["quality"], size=args["size"], episodes=args["episodes"],
-                                  seed=args["seed"], out=args["out"])
+                                  seed=args["seed"], out=args["out"], progress=args.get("progress", False))
     except DmcError as e:
         error.write_text(str(e))
         return 2

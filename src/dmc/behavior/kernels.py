@@ -76,7 +76,8 @@ def needs_child() -> bool:
     return mode() == "reference" and has_reference() and not on_reference()
 
 
-def make_in_child(domain: str, quality: str, size: int | None, episodes: int | None, seed: int, out: Path) -> dict:
+def make_in_child(domain: str, quality: str, size: int | None, episodes: int | None, seed: int, out: Path,
+                  progress: bool = False) -> dict:
     """``make_dataset`` in a child process on the reference kernels; returns its summary.
 
     The child writes ``out`` atomically as the parent would, and ends with its parent (a killed
@@ -85,7 +86,7 @@ def make_in_child(domain: str, quality: str, size: int | None, episodes: int | N
     with tempfile.TemporaryDirectory(dir=out.parent, prefix=".kernels-") as tmp:
         summary, error = Path(tmp) / "summary.json", Path(tmp) / "error.txt"
         args = {"domain": domain, "quality": quality, "size": size, "episodes": episodes, "seed": seed,
-                "out": str(out), "summary": str(summary), "error": str(error)}
+                "out": str(out), "summary": str(summary), "error": str(error), "progress": progress}
         env = {**os.environ, "OPENBLAS_CORETYPE": REFERENCE, SWITCH: "reference"}
         # stdout and stderr pass through: the child's progress bars show as the parent's would
         proc = subprocess.run([sys.executable, "-m", "dmc.behavior.child", json.dumps(args)], env=env)

@@ -112,27 +112,31 @@ def _policy_id(domain, which: str) -> str:
     return "random" if which == "random" else f"{get_domain(domain).name}/{which}"
 
 
-def _collect(domain, which, size, episodes, seed):
+def _collect(domain, which, size, episodes, seed, progress=False):
     policy = random_policy(get_domain(domain).action_dim) if which == "random" else load_policy(domain, which)
-    return rollout(domain, policy, size=size, episodes=episodes, seed=seed, num_envs=1 if episodes else NUM_ENVS)
+    return rollout(domain, policy, size=size, episodes=episodes, seed=seed, num_envs=1 if episodes else NUM_ENVS,
+                   progress=f"{get_domain(domain).name} {which}" if progress else None)
 
 
 def _split(total: int, parts: int) -> list[int]:
     return [total // parts + (i < total % parts) for i in range(parts)]
 
 
-def collect(domain: str, quality: str, size: int | None, episodes: int | None, seed: int):
-    """Roll out ``quality`` in ``domain``; returns (transitions, policy ids)."""
+def collect(domain: str, quality: str, size: int | None, episodes: int | None, seed: int,
+            progress: bool = False):
+    """Roll out ``quality`` in ``domain``; returns (transitions, policy ids). ``progress``: a bar per policy."""
     d = get_domain(domain)
     if quality in ("random", "medium", "expert"):
-        return _collect(d, quality, size, episodes, seed), [_policy_id(d, quality)]
+        return _collect(d, quality, size, episodes, seed, progress), [_policy_id(d, quality)]
     if quality == "medium-expert":
         if size is not None:
             a, b = _split(size, 2)
-            parts = [_collect(d, "medium", a, None, seed), _collect(d, "expert", b, None, seed + 1)]
+            parts = [_collect(d, "medium", a, None, seed, progress),
+                     _collect(d, "expert", b, None, seed + 1, progress)]
         else:
             n_med = round(episodes * 2 / 5)
-            parts = [_collect(d, "medium", None, n_med, seed), _collect(d, "expert", None, episodes - n_med, seed + 1)]
+            parts = [_collect(d, "medium", None, n_med, seed, progress),
+                     _collect(d, "expert", None, episodes - n_med, seed + 1, progress)]
         return concatenate(parts), [_policy_id(d, "medium"), _policy_id(d, "expert")]
     # medium-replay: equal shares of the checkpoint sequence, in training order
     seq = replay_sequence(d.name)
@@ -142,18 +146,19 @@ def collect(domain: str, quality: str, size: int | None, episodes: int | None, s
         shares = [(None, e) for e in _split(episodes, len(seq))]
     else:
         shares = [(n, None) for n in _split(size, len(seq))]
-    parts = [_collect(d, w, n, e, seed + i) for i, (w, (n, e)) in enumerate(zip(seq, shares)) if (n or e)]
+    parts = [_collect(d, w, n, e, seed + i, progress) for i, (w, (n, e)) in enumerate(zip(seq, shares)) if (n or e)]
     return concatenate(parts), [_policy_id(d, w) for w in seq]
 
 
 def make_dataset(domain: str, quality: str, size: int | None = None, episodes: int | None = None,
-                 seed: int = 0, out: "str | Path | None" = None) -> tuple[Path, dict]:
+                 seed: int = 0, out: "str | Path | None" = None, progress: bool = False) -> tuple[Path, dict]:
     """Roll out ``quality``'s policy in ``domain`` and write it atomically with D4RL key names.
 
     ``out`` ending in ``.hdf5``/``.h5`` gives a D4RL-format HDF5 file, ``.npz`` a NumPy archive
     (both read back by ``dmc.data.load``); any other name is refused before anything is collected.
     The rollouts run on the reference OpenBLAS kernels (``dmc.behavior.kernels``), so the same
     arguments give the same bytes on every x86-64 machine; ``DMC_DATASET_KERNELS=native`` does not.
+    ``progress``: a progress bar on stderr while the policies roll out.
     """
     d = get_domain(domain)
     q = quality_name(quality)
@@ -163,8 +168,8 @@ def make_dataset(domain: str, quality: str, size: int | None = None, episodes: i
     path = Path(out) if out is not None else default_path(d.name, q, seed, size, episodes)
     fmt = out_format(path)
     if needs_child():  # this process is on other kernels than the reference: roll out where it is
-        return path, make_in_child(d.name, q, size, episodes, seed, path)
-    data, policies = collect(d.name, q, size, episodes, seed)
+        return path, make_in_child(d.name, q, size, episodes, seed, path, progress)
+    data, policies = collect(d.name, q, size, episodes, seed, progress)
     meta = {"policy": ",".join(policies), "domain": d.name, "quality": q, "seed": seed,
             "dmc_version": __version__, "dataset_version": DATASET_VERSION}
     if rev := weights_revision(d.name, q):

@@ -36,6 +36,7 @@ def rollout(
     seed: int = 0,
     max_episode_steps: int = 1000,
     num_envs: int = 1,
+    progress: str | None = None,
 ) -> Transitions:
     """Collect ``size`` transitions or ``episodes`` whole episodes (whichever is given).
 
@@ -44,6 +45,8 @@ def rollout(
     stops at exactly ``size`` steps; every env's unfinished episode is then kept as one piece whose
     last row is marked a timeout (terminals 0), so no two pieces read as one episode (as D4RL's
     timeouts mark episodes cut by the time limit).
+
+    ``progress``: a progress bar on stderr with this label (a 1M-step source takes minutes); None: none.
     """
     if (size is None) == (episodes is None):
         raise ValueError("give exactly one of size= or episodes=")
@@ -55,6 +58,12 @@ def rollout(
     obs = np.stack([e.reset(seed=seed * 1000 + i)[0] for i, e in enumerate(envs)])
     n_resets = num_envs
     total = 0
+    bar = None
+    if progress is not None:
+        from tqdm import tqdm
+
+        bar = tqdm(total=size if size is not None else episodes, desc=progress,
+                   unit="step" if size is not None else "episode", mininterval=1.0)
     try:
         while True:
             acts = np.asarray(policy(obs, rng), dtype=np.float64)
@@ -64,8 +73,12 @@ def rollout(
                 nxt, rew, term, trunc, _ = env.step(acts[i])
                 buf[i].append((obs[i].copy(), acts[i], rew, nxt, term, trunc and not term, qpos, qvel))
                 total += 1
+                if bar is not None and size is not None:
+                    bar.update(1)
                 if term or trunc:
                     done_eps.append(_columns(buf[i]))
+                    if bar is not None and episodes is not None:
+                        bar.update(1)
                     buf[i] = []
                     nxt, _ = env.reset(seed=seed * 1000 + n_resets)
                     n_resets += 1
@@ -84,6 +97,8 @@ def rollout(
     finally:
         for e in envs:
             e.close()
+        if bar is not None:
+            bar.close()
     cols = [np.concatenate(c) for c in zip(*done_eps)]
     return Transitions(
         observations=cols[0], actions=cols[1], rewards=cols[2], next_observations=cols[3],

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 from dmc.commands import MADE_DATASET, add_force, non_negative_int, positive_int, print_json
 
 
@@ -109,7 +111,8 @@ def run_make(args) -> int:
         out_format(args.out)  # a folder or a wrong extension is said first
         check_output(args.out, {}, force=args.force, kind=MADE_DATASET)
     path, summary = make_dataset(args.domain, args.quality, size=args.size, episodes=args.episodes,
-                                 seed=args.seed, out=None if minari_id is not None else args.out)
+                                 seed=args.seed, out=None if minari_id is not None else args.out,
+                                 progress=not args.json and sys.stderr.isatty())  # a bar for a person, not a log
     if minari_id is not None:  # made into the cache as usual, then written as the Minari dataset
         path = _to_minari(path, minari_id, args.domain, args.force)
     if args.json:

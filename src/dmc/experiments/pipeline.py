@@ -51,7 +51,8 @@ def _say(quiet: bool, msg: str) -> None:
         print(msg, flush=True)
 
 
-def dataset_path(domain: str, quality: str, profile: RunProfile, seed: int, role: str) -> tuple[Path, str]:
+def dataset_path(domain: str, quality: str, profile: RunProfile, seed: int, role: str,
+                 quiet: bool = True) -> tuple[Path, str]:
     """Make (or reuse) the dataset of ``quality`` in ``domain`` with the bundled behaviour policies;
     return its path and sha256.
 
@@ -71,7 +72,8 @@ def dataset_path(domain: str, quality: str, profile: RunProfile, seed: int, role
                   file=sys.stderr, flush=True)
             path.unlink()
     if not path.exists():
-        make_dataset(domain, quality, size=size, episodes=episodes, seed=seed, out=path)
+        make_dataset(domain, quality, size=size, episodes=episodes, seed=seed, out=path,
+                     progress=not quiet and sys.stderr.isatty())  # a bar for a person, not for a log
         digest = file_sha256(path)
         write_text_atomic(sidecar, digest)
     return path, digest
@@ -250,12 +252,12 @@ def _load_datasets(t: Task, p: RunProfile, source, target, quiet: bool, target_d
                     f"({len(data['tar'])}); no simulator")
         return _warn_one_dataset(data)
     tar, tar_path, tar_hash = _load_role(t.target_domain, t.target_quality, p, target, "target",
-                                         target_dir=target_dir)
+                                         target_dir=target_dir, quiet=quiet)
     if not use_source:
         _say(quiet, f"[datasets] target {tar_path} ({len(tar)}); no source (a target-only algorithm)")
         return {"src": tar, "tar": tar, "src_path": None, "tar_path": tar_path,
                 "hashes": {"source": None, "target": tar_hash}}
-    src, src_path, src_hash = _load_role(t.source_domain, t.source_quality, p, source, "source")
+    src, src_path, src_hash = _load_role(t.source_domain, t.source_quality, p, source, "source", quiet=quiet)
     _say(quiet, f"[datasets] source {src_path} ({len(src)}), target {tar_path} ({len(tar)})")
     return _warn_one_dataset({"src": src, "tar": tar, "src_path": src_path, "tar_path": tar_path,
                               "hashes": {"source": src_hash, "target": tar_hash}})
@@ -272,7 +274,7 @@ def _warn_one_dataset(data: dict) -> dict:
 
 
 def _load_role(domain: str, quality: str, p: RunProfile, given, role: str,
-               target_dir=None) -> tuple[Transitions, Path, str]:
+               target_dir=None, quiet: bool = True) -> tuple[Transitions, Path, str]:
     """A given file, or the made dataset of the cache, checked against the task (``check_for_domain``:
     another robot's or the other role's data is refused, actions out of bounds and small files warn).
     A made file that no longer loads is said in one line and made again; a given file's error is the user's.
@@ -302,14 +304,14 @@ def _load_role(domain: str, quality: str, p: RunProfile, given, role: str,
         data = load(path, domain=domain)
         digest = dataset_sha256(path)
     else:
-        path, digest = dataset_path(domain, quality, p, 0, role)
+        path, digest = dataset_path(domain, quality, p, 0, role, quiet)
         try:
             data = load(path, domain=domain)
         except DmcError as e:
             print(f"[datasets] the made {role} dataset {path} does not load ({e}); making it again",
                   file=sys.stderr, flush=True)
             path.unlink(missing_ok=True)
-            path, digest = dataset_path(domain, quality, p, 0, role)
+            path, digest = dataset_path(domain, quality, p, 0, role, quiet)
             data = load(path, domain=domain)
     batch = TrainConfig.batch_source if role == "source" else TrainConfig.batch_target
     for warning in check_for_domain(data, path, domain, role, batch_size=batch):
