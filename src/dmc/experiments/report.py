@@ -1034,7 +1034,7 @@ def _headline(group: list[dict], variant: str) -> list[str]:
     lines = []
     for mine in ours:
         name = DISPLAY.get(mine, mine)
-        for other in sorted({a for _, a in means} - {mine}, key=_page_key):
+        for other in sorted({a for _, a in means} - set(ours[:ours.index(mine) + 1]), key=_page_key):  # each pair once
             both = [t for t, a in means if a == mine and (t, other) in means]
             if not both:
                 continue
