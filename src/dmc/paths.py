@@ -33,6 +33,13 @@ def dmc_home() -> Path:
     return home
 
 
+def _put_name(e: OSError, path, also=lambda filename: False) -> None:
+    """Name ``path`` on an ``OSError`` of the system that names no file (or one ``also`` says to replace):
+    h5py, ``np.save``, ``f.write``, ``fsync`` and TensorBoardX's event writer raise ENOSPC without one."""
+    if e.errno is not None and e.strerror and (e.filename is None or also(str(e.filename))):
+        e.filename = str(path)
+
+
 @contextlib.contextmanager
 def naming(path: "str | os.PathLike"):
     """An ``OSError`` raised inside that names no file (a write or an fsync on a full disk, TensorBoardX's
@@ -40,9 +47,8 @@ def naming(path: "str | os.PathLike"):
     try:
         yield
     except OSError as e:
-        if e.filename is not None or not isinstance(e.errno, int):
-            raise
-        raise OSError(e.errno, e.strerror or os.strerror(e.errno), str(path)) from e
+        _put_name(e, path)
+        raise
 
 
 @contextlib.contextmanager
@@ -68,9 +74,8 @@ def atomic_path(path: "str | os.PathLike"):
         if tmp is not None:
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(tmp)
-        if isinstance(e, OSError) and e.errno is not None and e.strerror and \
-                (e.filename is None or _is_temp_of(Path(str(e.filename)).name, path.name)):
-            e.filename = str(path)  # h5py, np.save and f.write raise ENOSPC without a name
+        if isinstance(e, OSError):  # named by path, not by the hidden temp file
+            _put_name(e, path, also=lambda filename: _is_temp_of(Path(filename).name, path.name))
         raise
 
 
