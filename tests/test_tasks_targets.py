@@ -276,7 +276,7 @@ def test_load_datasets_falls_back_to_a_made_target_with_a_note(random_policy_fil
     monkeypatch.setattr(pipeline, "dataset_path", lambda *a: calls.append(a) or (made, file_sha256(made)))
     data = pipeline._load_datasets(parse_task("hopper-gravity-m-m"), _profile(), random_policy_files / "source.hdf5",
                                    None, True, target_dir=tmp_path / "empty")
-    assert data["tar_path"] == made and calls[0][0] == "hopper-gravity" and calls[0][-1] == "target"
+    assert data["tar_path"] == made and calls[0][0] == "hopper-gravity" and calls[0][4] == "target"
     assert data["hashes"]["target"] == file_sha256(made)
     err = capsys.readouterr().err
     assert "no published target file hopper_gravity_0.5_medium.hdf5" in err and "dmc data fetch otdf" in err
