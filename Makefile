@@ -20,8 +20,9 @@ DEMO_TARGETS ?= $(wildcard ../shared/data/otdf)
 demo: $(STAMP)
 	$(BIN)/dmc demo $(if $(DEMO_TARGETS),--target-dir $(DEMO_TARGETS))
 
+# one worker per core (pytest-xdist); the workers share the JAX compilation cache of tests/conftest.py
 test: $(STAMP)
-	$(BIN)/python -m pytest tests
+	$(BIN)/python -m pytest tests -n auto --dist worksteal
 
 # RESULTS.md (the benchmark's records), docs/results-archive.md (older profiles) and results/report/ from the
 # committed result records (results/), no training.
