@@ -22,7 +22,7 @@ demo: $(STAMP)
 
 # one worker per core (pytest-xdist); the workers share the JAX compilation cache of tests/conftest.py
 test: $(STAMP)
-	$(BIN)/python -m pytest tests -n auto --dist worksteal
+	$(BIN)/python -m pytest tests -n logical --dist worksteal
 
 # RESULTS.md (the benchmark's records), docs/results-archive.md (older profiles) and results/report/ from the
 # committed result records (results/), no training.
