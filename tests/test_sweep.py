@@ -276,3 +276,51 @@ def test_workers_die_with_their_sweep(tmp_path, sig):
     if alive(worker_pid):
         os.kill(worker_pid, signal.SIGKILL)
         pytest.fail(f"worker {worker_pid} outlived its sweep ({sig})")
+
+
+def test_a_sweep_file_s_also_grids_run_beside_it_and_flags_take_a_slice_of_all_of_them(tmp_path):
+    from dmc.experiments.sweep import plan
+
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("tasks: [hopper-gravity-m-m, hopper-gravity-m-e]\nalgos: [dmc, iql]\nseeds: [0, 1]\n"
+                   "also:\n  - {tasks: [hopper-gravity-m-m], algos: [otdf]}\n"
+                   "  - {tasks: [hopper-gravity-m-m], algos: [dara], seeds: [0]}\n")
+    names = lambda **kw: [j.name for j in plan(load_config(cfg, out=str(tmp_path / "o"), **kw))]
+    every = names()
+    assert len(every) == 2 * 2 * 2 + 2 + 1  # the main grid, otdf on the sweep's seeds, dara on seed 0
+    assert every[:6] == ["hopper-gravity-m-m-dmc-cpu-s0", "hopper-gravity-m-m-iql-cpu-s0", "hopper-gravity-m-m-otdf-cpu-s0",
+                         "hopper-gravity-m-m-dara-cpu-s0", "hopper-gravity-m-e-dmc-cpu-s0", "hopper-gravity-m-e-iql-cpu-s0"]
+    assert [n[-2:] for n in every] == ["s0"] * 6 + ["s1"] * 5  # still seed-major
+    # the flags slice every grid: otdf is only in the also grid, m-e only in the main one
+    assert names(algos="otdf") == ["hopper-gravity-m-m-otdf-cpu-s0", "hopper-gravity-m-m-otdf-cpu-s1"]
+    assert names(algos="dara,iql", seeds="0") == ["hopper-gravity-m-m-iql-cpu-s0", "hopper-gravity-m-m-dara-cpu-s0",
+                                                  "hopper-gravity-m-e-iql-cpu-s0"]
+    assert names(tasks="hopper-gravity-m-e", seeds="1") == ["hopper-gravity-m-e-dmc-cpu-s1", "hopper-gravity-m-e-iql-cpu-s1"]
+    with pytest.raises(DmcError, match=r"--algos igdf: not in the grids of .*c.yaml"):
+        names(algos="igdf")
+    with pytest.raises(DmcError, match="selects no run"):
+        names(tasks="hopper-gravity-m-e", algos="otdf")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("tasks: [hopper-gravity-m-m]\nalgos: [iql]\nalso:\n  - {tasks: [hopper-gravity-m-m], algo: [dara]}\n")
+    with pytest.raises(DmcError, match=r"bad.yaml: also\[0\] must have 'tasks' and 'algos'"):
+        load_config(bad)
+
+
+def test_a_sweep_file_without_a_grid_key_takes_it_from_the_flags(tmp_path):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("algos: [iql]\nprofile: demo\n")
+    spec = load_config(cfg, tasks="hopper-gravity-m-m", seeds="3")
+    assert spec.tasks == ("hopper-gravity-m-m",) and spec.seeds == (3,) and spec.algos == ("iql",)
+
+
+def test_the_campaign_file_holds_the_protocol_s_whole_grid(tmp_path):
+    from dmc.experiments.sweep import plan
+
+    root = Path(TESTS).parent
+    jobs = plan(load_config(root / "configs" / "campaign.yaml", target_dir=str(tmp_path), out=str(tmp_path / "o")))
+    cells = {(j.task, j.algo, j.seed) for j in jobs}
+    mm = {t for t, _, _ in cells if t.endswith("-m-m")}
+    assert len(mm) == 8 and len({t for t, _, _ in cells}) == 24
+    assert {(t, "otdf", s) for t in mm for s in (0, 1, 2)} <= cells
+    assert {(t, a, 0) for t in mm for a in ("dara", "bosa", "srpo", "igdf")} <= cells
+    assert len(jobs) == 24 * 4 * 3 + 8 * 3 + 8 * 4

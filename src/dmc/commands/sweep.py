@@ -12,8 +12,9 @@ def _csv(text: str | None):
 def register(sub) -> None:
     p = sub.add_parser("sweep", help="run a grid of tasks x algos x seeds (resumable; local processes or Ray)")
     p.add_argument("config", nargs="?", help="sweep YAML (keys: tasks, algos, seeds, profile, set, out, backend, "
-                   "address, workers, threads, retries, wandb, publish, target_dir, log_every, data: {task: {source: F, target: F}}); "
-                   "flags override it")
+                   "address, workers, threads, retries, wandb, publish, target_dir, log_every, data: {task: {source: F, target: F}}, "
+                   "also: [{tasks, algos, seeds}, ...]); flags override it, except that --tasks/--algos/--seeds "
+                   "choose a slice of the grids it gives")
     p.add_argument("--tasks", help="comma-separated, e.g. hopper-gravity-m-m,walker2d-kinematic-m-e")
     p.add_argument("--algos", help="comma-separated, e.g. dmc,iql,otdf")
     p.add_argument("--seeds", help="comma-separated, e.g. 0,1,2")

@@ -53,6 +53,7 @@ class SweepSpec:
     data: tuple = ()  # ((task, "source" | "target", file), ...): given datasets instead of made ones
     target_dir: str | None = None  # folder of the published OTDF target files (as dmc run --target-dir)
     log_every: int | None = None  # training losses every N learner steps (None: dmc run's default, 1000)
+    also: tuple = ()  # ((tasks, algos, seeds), ...): further grids run with this one (a campaign's baselines)
 
 
 @dataclass(frozen=True)
@@ -147,10 +148,69 @@ def _data_items(data, source: str) -> tuple:
         raise DmcError(f"{source}: data must be {{task: {{source: FILE, target: FILE}}}}") from None
 
 
+def _also_items(also, source: str, seeds: tuple[int, ...] | None) -> tuple:
+    """``also: [{tasks: [...], algos: [...], seeds: [...]}, ...]`` -> ((tasks, algos, seeds), ...);
+    a block without seeds takes the sweep's."""
+    if not isinstance(also, (list, tuple)):
+        raise DmcError(f"{source}: 'also' must be a list of {{tasks, algos, seeds}} grids")
+    items = []
+    for i, block in enumerate(also):
+        where = f"{source}: also[{i}]"
+        if isinstance(block, dict):
+            bad = sorted(set(block) - {"tasks", "algos", "seeds"})
+            if bad or not {"tasks", "algos"} <= set(block):
+                raise DmcError(f"{where} must have 'tasks' and 'algos' (and optionally 'seeds'), got "
+                               f"{', '.join(map(str, block)) or 'nothing'}")
+            block = (block["tasks"], block["algos"], block.get("seeds", seeds if seeds is not None else (0,)))
+        try:
+            tasks, algos, bseeds = block
+        except (TypeError, ValueError):
+            raise DmcError(f"{where} must be a mapping with 'tasks', 'algos' and 'seeds'") from None
+        tasks, algos = _as_tuple(tasks, "tasks", where), _as_tuple(algos, "algos", where)
+        for key, names in (("tasks", tasks), ("algos", algos)):
+            for name in names:
+                check_name(name, f"{where}: {key}")
+        items.append((tasks, algos, _seeds(bseeds, where)))
+    return tuple(items)
+
+
+GRID_KEYS = ("tasks", "algos", "seeds")
+
+
+def _sliced(grids: list[tuple], flags: dict, source: str) -> list[tuple]:
+    """A sweep file's grids cut to the slice that ``--tasks``/``--algos``/``--seeds`` ask for: with a
+    file, these flags choose a slice of its grids (a campaign and its baselines), so a grid outside the
+    slice runs nothing, and a value in none of the file's grids is refused rather than run."""
+    wanted = []
+    for i, key in enumerate(GRID_KEYS):
+        if flags.get(key) is None:
+            wanted.append(None)
+            continue
+        values = _seeds(flags[key], f"--{key}") if key == "seeds" else _as_tuple(flags[key], key, f"--{key}")
+        known = {v for g in grids for v in g[i]}
+        missing = [str(v) for v in values if v not in known]
+        if missing:
+            raise DmcError(f"--{key} {','.join(missing)}: not in the grids of {source} "
+                           f"({', '.join(map(str, sorted(known, key=str)))}); a slice of a sweep file takes "
+                           "values from its grids (run without the file, or add them to it)")
+        wanted.append(set(values))
+    cut = [tuple(tuple(v for v in vals if keep is None or v in keep) for vals, keep in zip(g, wanted)) for g in grids]
+    cut = [g for g in cut if all(g)]
+    if not cut:
+        asked = " ".join(f"--{k} {','.join(map(str, flags[k])) if isinstance(flags[k], (list, tuple)) else flags[k]}"
+                         for k in GRID_KEYS if flags.get(k) is not None)
+        raise DmcError(f"the slice {asked} "
+                       f"selects no run of {source}: no one grid of it has all of these")
+    return cut
+
+
 def load_config(path: "str | os.PathLike", **flags) -> SweepSpec:
     """A sweep from a YAML file (keys: tasks, algos, seeds, profile, set, out, backend, address,
-    workers, threads, retries, wandb, publish, target_dir, log_every, data); ``flags`` that are not None
-    override the file.
+    workers, threads, retries, wandb, publish, target_dir, log_every, data, also); ``flags`` that are
+    not None override the file.
+    ``also: [{tasks: [...], algos: [...], seeds: [...]}, ...]`` adds further grids to the sweep (a
+    campaign's baselines on some of its tasks). The ``tasks``, ``algos`` and ``seeds`` flags do not
+    override the file: they choose a slice of its grids (``_sliced``).
     ``data: {task: {source: FILE, target: FILE}}`` gives a task's datasets (e.g. the published target
     files) instead of making them; relative paths are taken from the config file's folder.
     ``out`` and ``publish`` in the file must be relative folders without ``..`` or hidden parts (a
@@ -184,6 +244,18 @@ def load_config(path: "str | os.PathLike", **flags) -> SweepSpec:
     if "set" in raw:
         s = raw.pop("set")
         raw["overrides"] = [f"{k}={v}" for k, v in s.items()] if isinstance(s, dict) else s
+    # the grid keys the file gives are sliced by the flags; those it leaves out the flags fill in
+    slice_flags = {k: flags[k] for k in GRID_KEYS if flags.get(k) is not None and raw.get(k) is not None}
+    flags = {k: v for k, v in flags.items() if k not in slice_flags}
+    also = raw.pop("also", None) or ()
+    if also or slice_flags:
+        base = {**raw, **{k: v for k, v in flags.items() if v is not None}}
+        main = make_spec(str(path), **{k: base[k] for k in GRID_KEYS if k in base})
+        grids = [(main.tasks, main.algos, main.seeds), *_also_items(also, str(path), main.seeds)]
+        if slice_flags:
+            grids = _sliced(grids, slice_flags, str(path))
+        raw.update(zip(GRID_KEYS, grids[0]))
+        raw["also"] = tuple(grids[1:])
     return make_spec(str(path), **{**raw, **{k: v for k, v in flags.items() if v is not None}})
 
 
@@ -263,6 +335,8 @@ def make_spec(source: str = "sweep", **kw) -> SweepSpec:
         kw["overrides"] = tuple(kw["overrides"] or ())
     if "data" in kw:
         kw["data"] = _data_items(kw["data"], source)
+    if "also" in kw:
+        kw["also"] = _also_items(kw["also"] or (), source, kw.get("seeds"))
     spec = SweepSpec(**kw)
     if spec.backend not in BACKENDS:
         raise DmcError(f"{source}: backend {spec.backend!r}; expected one of {', '.join(BACKENDS)}")
@@ -289,10 +363,14 @@ def plan(spec: SweepSpec, runner: Callable | None = None) -> list[Job]:
     from dmc.experiments.profiles import get_run_profile, parse_run_overrides
     from dmc.experiments.tasks import parse_task
 
+    grids = [(spec.tasks, spec.algos, spec.seeds), *spec.also]
+    tasks = list(dict.fromkeys(t for g in grids for t in g[0]))  # the order of first mention
+    algos = list(dict.fromkeys(a for g in grids for a in g[1]))
+    seeds = list(dict.fromkeys(s for g in grids for s in g[2]))
     if runner is None:  # a custom runner may have its own tasks and algos
-        for t in spec.tasks:
+        for t in tasks:
             parse_task(t)
-        for a in spec.algos:
+        for a in algos:
             get_algo(a)
     else:
         _check_runner(runner)
@@ -300,14 +378,17 @@ def plan(spec: SweepSpec, runner: Callable | None = None) -> list[Job]:
     runs_dir = str(Path(spec.out) / "runs")
     files: dict[tuple[str, str], str] = {}
     for task, role, path in spec.data:
-        if task not in spec.tasks:
-            raise DmcError(f"sweep data: task {task!r} is not in the sweep's tasks ({', '.join(spec.tasks)})")
+        if task not in tasks:
+            raise DmcError(f"sweep data: task {task!r} is not in the sweep's tasks ({', '.join(tasks)})")
         if not Path(path).exists():
             raise DmcError(f"sweep data: {task} {role} file {path} does not exist")
         files[task, role] = str(path)
+    cells = sorted(((s, t, a) for g_tasks, g_algos, g_seeds in grids
+                    for s in g_seeds for t in g_tasks for a in g_algos),
+                   key=lambda c: (seeds.index(c[0]), tasks.index(c[1]), algos.index(c[2])))  # seed-major, see below
     jobs = [Job(t, a, s, spec.profile, spec.overrides, runs_dir, spec.wandb, spec.publish,
                 files.get((t, "source")), files.get((t, "target")), runner, spec.target_dir, spec.log_every)
-            for s in spec.seeds for t in spec.tasks for a in spec.algos]  # seed-major, see below
+            for s, t, a in cells]
     # seed-major: every task's first seed runs before any second seed, so that under stages_per=task a
     # worker never waits on the stage lock while another worker makes the stages its seed shares
     unique: dict[str, Job] = {}
