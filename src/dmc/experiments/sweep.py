@@ -161,7 +161,7 @@ def _also_items(also, source: str, seeds: tuple[int, ...] | None) -> tuple:
             if bad or not {"tasks", "algos"} <= set(block):
                 raise DmcError(f"{where} must have 'tasks' and 'algos' (and optionally 'seeds'), got "
                                f"{', '.join(map(str, block)) or 'nothing'}")
-            block = (block["tasks"], block["algos"], block.get("seeds", seeds if seeds is not None else (0,)))
+            block = (block["tasks"], block["algos"], block.get("seeds", seeds if seeds is not None else DEFAULT_SEEDS))
         try:
             tasks, algos, bseeds = block
         except (TypeError, ValueError):
@@ -175,6 +175,7 @@ def _also_items(also, source: str, seeds: tuple[int, ...] | None) -> tuple:
 
 
 GRID_KEYS = ("tasks", "algos", "seeds")
+DEFAULT_SEEDS = next(f.default for f in dataclasses.fields(SweepSpec) if f.name == "seeds")
 
 
 def _sliced(grids: list[tuple], flags: dict, source: str) -> list[tuple]:
@@ -245,18 +246,9 @@ def load_config(path: "str | os.PathLike", **flags) -> SweepSpec:
         s = raw.pop("set")
         raw["overrides"] = [f"{k}={v}" for k, v in s.items()] if isinstance(s, dict) else s
     # the grid keys the file gives are sliced by the flags; those it leaves out the flags fill in
-    slice_flags = {k: flags[k] for k in GRID_KEYS if flags.get(k) is not None and raw.get(k) is not None}
-    flags = {k: v for k, v in flags.items() if k not in slice_flags}
-    also = raw.pop("also", None) or ()
-    if also or slice_flags:
-        base = {**raw, **{k: v for k, v in flags.items() if v is not None}}
-        main = make_spec(str(path), **{k: base[k] for k in GRID_KEYS if k in base})
-        grids = [(main.tasks, main.algos, main.seeds), *_also_items(also, str(path), main.seeds)]
-        if slice_flags:
-            grids = _sliced(grids, slice_flags, str(path))
-        raw.update(zip(GRID_KEYS, grids[0]))
-        raw["also"] = tuple(grids[1:])
-    return make_spec(str(path), **{**raw, **{k: v for k, v in flags.items() if v is not None}})
+    slice_by = {k: flags[k] for k in GRID_KEYS if flags.get(k) is not None and raw.get(k) is not None}
+    flags = {k: v for k, v in flags.items() if v is not None and k not in slice_by}
+    return make_spec(str(path), slice_by=slice_by, **{**raw, **flags})
 
 
 class _Refused(Exception):
@@ -309,9 +301,10 @@ def _check_folder(value, key: str, source: str) -> None:
             check_name(part, f"{source}: {key} {value!r}: part")
 
 
-def make_spec(source: str = "sweep", **kw) -> SweepSpec:
+def make_spec(source: str = "sweep", slice_by: dict | None = None, **kw) -> SweepSpec:
     """Validate and normalise sweep settings (from a file or flags); ``source`` names them in errors.
-    Task, algorithm and profile names become folder names, so each must pass ``dmc.names.check_name``."""
+    Task, algorithm and profile names become folder names, so each must pass ``dmc.names.check_name``.
+    ``slice_by``: ``--tasks/--algos/--seeds`` values that cut the grids to a slice (``_sliced``)."""
     if "runner" in kw:
         raise DmcError(f"{source}: key 'runner' is not accepted: a sweep's settings cannot choose the code it runs "
                        "(it would import and call any module); from Python, pass run_sweep(spec, runner=function)")
@@ -337,6 +330,11 @@ def make_spec(source: str = "sweep", **kw) -> SweepSpec:
         kw["data"] = _data_items(kw["data"], source)
     if "also" in kw:
         kw["also"] = _also_items(kw["also"] or (), source, kw.get("seeds"))
+    if slice_by:
+        grids = [(kw["tasks"], kw["algos"], kw.get("seeds", DEFAULT_SEEDS)), *kw.get("also", ())]
+        grids = _sliced(grids, slice_by, source)
+        kw.update(zip(GRID_KEYS, grids[0]))
+        kw["also"] = tuple(grids[1:])
     spec = SweepSpec(**kw)
     if spec.backend not in BACKENDS:
         raise DmcError(f"{source}: backend {spec.backend!r}; expected one of {', '.join(BACKENDS)}")
