@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +40,7 @@ def aggregate_section(md: str) -> str:
 
 
 def md_table(md: str, heading: str) -> list[list[str]]:
-    block = md.split(heading + "\n", 1)[1].split("\n### ", 1)[0].split("\n## ", 1)[0]
+    block = re.split(r"\n#{2,4} ", md.split(heading + "\n", 1)[1], maxsplit=1)[0]
     rows = [line for line in block.splitlines() if line.startswith("|") and not line.startswith("|---")]
     return [[c.strip() for c in r.strip("|").split("|")] for r in rows]
 
@@ -170,6 +171,59 @@ def test_completeness_rule_and_left_out_algorithms():
     other = aggregates(records({(HOP, "iql"): [1, 2], (HOP, "iql-target"): [30, 31]}), reps=200)
     assert [r["algo"] for r in other[0]["rows"]] == ["iql", "iql-target"]
     assert all(r["p_dmc_gt"] is None for r in other[0]["rows"])
+
+
+
+def test_aggregate_algos_and_pairwise_comparisons_on_the_tasks_both_have():
+    runs = records({(HOP, "iql"): [10, 20], (HOP, "dmc"): [30, 15], (HOP, "bosa"): [40],
+                    (ANT, "iql"): [50, 60], (ANT, "dmc"): [55, 65], (ANT, "dmc-robust"): [70, 80]})
+    g = next(g for g in aggregates(runs, reps=200, algos=("dmc", "dmc-robust", "iql"))
+             if g["scope"] == "gravity" and g["variant"] == "last")
+    # bosa stays out of the aggregate; dmc-robust (ANT only) limits it to ANT
+    assert g["algos"] == ["iql", "dmc", "dmc-robust"] and g["not_aggregated"] == ["bosa"] and g["tasks"] == [ANT]
+    pair = {r["algo"]: r for r in g["pairwise"]}
+    # P(dmc > iql) on both tasks (in the order of their names): 3/4 on each
+    assert pair["iql"]["p_dmc_gt"][0] == pytest.approx(0.75) and pair["iql"]["p_dmc_gt_tasks"] == 2
+    assert pair["iql"]["p_dmc_gt"] == A.probability_of_improvement_ci(
+        [np.array([55.0, 65.0]), np.array([30.0, 15.0])], [np.array([50.0, 60.0]), np.array([10.0, 20.0])], reps=200)
+    assert pair["bosa"]["p_dmc_gt"][0] == 0.0 and pair["bosa"]["p_dmc_gt_tasks"] == 1  # HOP: 30, 15 < 40
+    assert pair["bosa"]["p_robust_gt"] is None and pair["bosa"]["p_robust_gt_tasks"] == 0  # no common task
+    assert pair["iql"]["p_robust_gt"][0] == 1.0 and pair["iql"]["p_robust_gt_tasks"] == 1
+    assert pair["dmc"]["p_dmc_gt"] is None and pair["dmc"]["p_robust_gt"][0] == 1.0
+    # within the aggregate, P(dmc > iql) is on its one task only
+    assert {r["algo"]: r for r in g["rows"]}["iql"]["p_dmc_gt"][0] == pytest.approx(0.75)
+    assert "bosa" not in {r["algo"] for r in g["rows"]}
+    # every algorithm, as before, where algos is not given: bosa enters and the aggregate shrinks to HOP's pair
+    every = next(g for g in aggregates(runs, reps=200) if g["scope"] == "gravity" and g["variant"] == "last")
+    assert every["not_aggregated"] == [] and "bosa" in every["algos"] and every["tasks"] == [HOP]
+
+
+def test_report_page_shows_pairwise_table_and_checks_aggregate_names(tmp_path, capsys):
+    runs = records({(HOP, "iql"): [10, 20], (HOP, "dmc"): [30, 15], (HOP, "bosa"): [40],
+                    (ANT, "iql"): [50, 60], (ANT, "dmc"): [55, 65]})
+    src = jsonl(tmp_path / "recs" / "results.jsonl", runs)
+    page = tmp_path / "RESULTS.md"
+    assert main(["report", str(src), "--out", str(tmp_path / "rep"), "--markdown", str(page),
+                 "--aggregate", "dmc,iql", "--quiet"]) == 0
+    md = page.read_text()
+    agg_rows = md_table(md, "### Aggregate: profile cpu, gravity shift, last evaluation")
+    assert [r[0] for r in agg_rows[1:]] == ["DmC", "IQL"] and "Not aggregated" in md
+    pair = md_table(md, "#### Pairwise, on the tasks both have: profile cpu, gravity shift, last evaluation")
+    assert pair[0] == ["Algorithm X", "P(DmC > X) [95% CI] (tasks)"]
+    assert {r[0]: r[1] for r in pair[1:]}["BOSA"].endswith("(1)")
+    assert {r[0]: r[1] for r in pair[1:]}["IQL"].startswith("0.75 ") and "Pairwise, on the tasks" in \
+        (tmp_path / "rep" / "index.html").read_text()
+    with open(tmp_path / "rep" / "pairwise.csv") as f:
+        by = {(r["scope"], r["variant"], r["algo"]): r for r in csv.DictReader(f)}
+    iql = by["gravity", "last", "iql"]
+    assert float(iql["p_dmc_gt"]) == 0.75 and iql["p_dmc_gt_tasks"] == "2"
+    assert by["gravity", "last", "bosa"]["p_dmc_gt_tasks"] == "1" and ("gravity", "last", "dmc") not in by
+    before = page.read_text()
+    capsys.readouterr()
+    assert main(["report", str(src), "--out", str(tmp_path / "rep"), "--markdown", str(page),
+                 "--aggregate", "dmc,dmcc"]) == 2
+    assert "--aggregate: unknown algorithm 'dmcc'" in capsys.readouterr().err
+    assert page.read_text() == before  # nothing written over
 
 
 # ---- what dmc report writes --------------------------------------------------------------------------------

@@ -54,6 +54,8 @@ ESTIMATOR_KEYS = {"estimator", "spearman", "auroc", "domain"}
 CSV_FIELDS = ["profile", "task", "shift", "algo", "n_seeds", "seeds", "last_mean", "last_std", "best_mean", "best_std"]
 AGGREGATE_FIELDS = ["profile", "scope", "variant", "algo", "n_tasks", "n_runs", "iqm", "iqm_lo", "iqm_hi", "mean",
                     "mean_lo", "mean_hi", *(f"{key}{end}" for _, key in P_REFS for end in ("", "_lo", "_hi"))]
+PAIRWISE_FIELDS = ["profile", "scope", "variant", "algo",
+                   *(f"{key}{end}" for _, key in P_REFS for end in ("", "_lo", "_hi", "_tasks"))]
 ABBREVIATIONS = "Half=Halfcheetah, Hopp=Hopper, m=medium, me=medium-expert, mr=medium-replay, e=expert"
 
 
@@ -529,7 +531,29 @@ def score(rec: dict, variant: str) -> float | None:
     return float(np.mean([r["normalized"] for r in curve[-5:]])) if len(curve) >= 5 else None
 
 
-def aggregates(runs: list[dict], reps: int = agg.DEFAULT_REPS, seed: int = 0) -> list[dict]:
+def _pairwise(by: dict[tuple, list[float]], reps: int, seed: int) -> list[dict]:
+    """P(ref > X) for each ref of ``P_REFS`` with runs here and every other algorithm X, each pair on the tasks
+    both have (the protocol's rule where an algorithm lacks a task), with its 95% CI and those tasks' count."""
+    tasks_of: dict[str, list] = {}
+    for t, a in by:
+        tasks_of.setdefault(a, []).append(t)
+    refs = [(ref, key) for ref, key in P_REFS if ref in tasks_of]
+    rows = []
+    for a in sorted(tasks_of, key=_algo_key):
+        row = {"algo": a}
+        for ref, key in refs:
+            both = sorted(t for t in tasks_of[ref] if (t, a) in by) if a != ref else []
+            row[key] = (agg.probability_of_improvement_ci([np.array(by[t, ref]) for t in both],
+                                                          [np.array(by[t, a]) for t in both], reps=reps, seed=seed)
+                        if both else None)
+            row[f"{key}_tasks"] = len(both)
+        if any(row[key] is not None for _, key in refs):
+            rows.append(row)
+    return rows
+
+
+def aggregates(runs: list[dict], reps: int = agg.DEFAULT_REPS, seed: int = 0,
+               algos: "tuple[str, ...] | None" = None) -> list[dict]:
     """rliable-style aggregates (``dmc.experiments.aggregate``), one per (profile, scope, variant); scope is
     each shift and "overall" (all of the profile's tasks), variant each of ``AGG_VARIANTS`` that some of the
     runs have (see ``score``).
@@ -544,6 +568,8 @@ def aggregates(runs: list[dict], reps: int = agg.DEFAULT_REPS, seed: int = 0) ->
     and each row's ``"profile"`` (fraction of runs > τ, lo, hi) are the performance profile. Every
     statistic draws its ``reps`` resamples from ``np.random.default_rng(seed)`` afresh, so an algorithm's
     numbers do not depend on which others are in the report.
+    ``algos``: where given, only these algorithms enter the aggregate (the protocol's; the others are named in
+    ``"not_aggregated"``); ``"pairwise"`` (see ``_pairwise``) still covers every algorithm of the scope.
     """
     groups: dict[tuple, list[dict]] = {}
     for r in runs:
@@ -560,15 +586,17 @@ def aggregates(runs: list[dict], reps: int = agg.DEFAULT_REPS, seed: int = 0) ->
         tasks = sorted({t for t, _ in by}, key=lambda t: (_shift_key(_task_info(t)["shift"]), _task_info(t)["order"]))
         tasks_of: dict[str, set] = {}
         for t, a in by:
-            tasks_of.setdefault(a, set()).add(t)
-        algos, dropped = _compared(tasks_of)
-        complete = [t for t in tasks if all((t, a) in by for a in algos)]
+            if algos is None or a in algos:
+                tasks_of.setdefault(a, set()).add(t)
+        outside = sorted({a for _, a in by} - set(tasks_of), key=_algo_key)
+        compared, dropped = _compared(tasks_of)
+        complete = [t for t in tasks if compared and all((t, a) in by for a in compared)]
         if not complete:
             continue
-        scores = {a: [np.array(by[t, a]) for t in complete] for a in algos}
+        scores = {a: [np.array(by[t, a]) for t in complete] for a in compared}
         taus = agg.tau_grid([x for s in scores.values() for x in s])
         rows = []
-        for a in algos:
+        for a in compared:
             est = agg.interval_estimates(scores[a], reps=reps, seed=seed)
             row = {"algo": a, "n_tasks": len(complete), "n_runs": sum(len(x) for x in scores[a]),
                    "min_runs": min(len(x) for x in scores[a])}
@@ -576,10 +604,11 @@ def aggregates(runs: list[dict], reps: int = agg.DEFAULT_REPS, seed: int = 0) ->
                 row[stat], row[f"{stat}_lo"], row[f"{stat}_hi"] = est[stat]
             for ref, key in P_REFS:
                 row[key] = (agg.probability_of_improvement_ci(scores[ref], scores[a], reps=reps, seed=seed)
-                            if ref in algos and a != ref else None)
+                            if ref in compared and a != ref else None)
             row["profile"] = agg.performance_profile(scores[a], taus, reps=reps, seed=seed)
             rows.append(row)
-        out.append({"profile": profile, "scope": scope, "variant": v, "algos": algos, "dropped": dropped,
+        out.append({"profile": profile, "scope": scope, "variant": v, "algos": compared, "dropped": dropped,
+                    "not_aggregated": outside, "pairwise": _pairwise(by, reps, seed),
                     "tasks": complete, "left_out_tasks": [t for t in tasks if t not in complete],
                     "rows": rows, "taus": taus, "reps": reps, "seed": seed,
                     "bold": {stat: _separated(rows, stat) for stat in ("iqm", "mean")}})
@@ -595,6 +624,21 @@ def _aggregate_csv(aggs: list[dict]) -> str:
             ps = {f"{key}{end}": x for _, key in P_REFS for end, x in zip(("", "_lo", "_hi"), r[key] or ("",) * 3)}
             writer.writerow({"profile": g["profile"], "scope": g["scope"], "variant": g["variant"],
                              **{k: r[k] for k in AGGREGATE_FIELDS[3:12]}, **ps})
+    return buf.getvalue()
+
+
+def _pairwise_csv(aggs: list[dict]) -> str:
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=PAIRWISE_FIELDS, lineterminator="\n")
+    writer.writeheader()
+    for g in aggs:
+        for r in g.get("pairwise") or []:
+            ps = {}
+            for _, key in P_REFS:
+                ps.update({f"{key}{end}": x for end, x in zip(("", "_lo", "_hi"), r.get(key) or ("",) * 3)})
+                ps[f"{key}_tasks"] = r.get(f"{key}_tasks", "")
+            writer.writerow({"profile": g["profile"], "scope": g["scope"], "variant": g["variant"], "algo": r["algo"],
+                             **ps})
     return buf.getvalue()
 
 
@@ -717,7 +761,9 @@ def _aggregate_note(aggs: list[dict]) -> str:
             f"with replacement from that task's runs only; seed {seed}). The best IQM, and separately the best mean, "
             "is bold only where its interval does not overlap the interval of the next-best one; overlapping "
             "intervals mean these runs do not tell the two apart. Nothing is bold where either of the two has a "
-            "single run on some task: one run has no spread to resample, so its interval shrinks to a point.")
+            "single run on some task: one run has no spread to resample, so its interval shrinks to a point. "
+            "Where some algorithm lacks a task, a pairwise table follows the aggregate: P(DmC > X) and "
+            "P(dmc-robust > X) for every algorithm X, each on the tasks both have.")
 
 
 AGG_LABELS = {"final": "final policy over many episodes", "last": "last evaluation", "best": "best evaluation",
@@ -740,7 +786,47 @@ def _agg_caption(g: dict) -> str:
     if g["dropped"]:
         text += (" Left out: " + ", ".join(DISPLAY.get(a, a) for a in g["dropped"])
                  + " (no task with a record of every other algorithm shown).")
+    if g.get("not_aggregated"):
+        text += (" Not aggregated (no aggregate claim rests on them; their pairwise comparisons follow): "
+                 + ", ".join(DISPLAY.get(a, a) for a in g["not_aggregated"]) + ".")
     return text
+
+
+PAIRWISE_NOTE = ("Each comparison on every task where both algorithms have a record (the number of tasks in "
+                 "brackets), so a pair is not limited to the tasks every algorithm has; same statistic and "
+                 "resampling as above.")
+
+
+def _pairwise_grid(g: dict, esc) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of the pairwise table: algorithm X, then P(ref > X) [CI] (tasks) for each ref."""
+    rows = g.get("pairwise") or []
+    refs = [(ref, key) for ref, key in P_REFS if any(f"{key}_tasks" in r for r in rows)]
+    header = [esc(h) for h in ["Algorithm X"] + [f"P({DISPLAY.get(ref, ref)} > X) [95% CI] (tasks)" for ref, _ in refs]]
+    body = [[esc(DISPLAY.get(r["algo"], r["algo"]))]
+            + ["–" if r[key] is None else "{:.2f} [{:.2f}, {:.2f}]".format(*r[key]) + f" ({r[f'{key}_tasks']})"
+               for _, key in refs]
+            for r in sorted(rows, key=lambda r: _page_key(r["algo"]))]
+    return header, body
+
+
+def _pairwise_shown(g: dict) -> bool:
+    """Whether an aggregate gets its pairwise table: not where it would only repeat the aggregate's P columns
+    (every pair compared there, on the aggregate's tasks)."""
+    rows = g.get("pairwise") or []
+    return any(r["algo"] not in g["algos"]
+               or any(r.get(f"{key}_tasks", 0) not in (0, len(g["tasks"])) for _, key in P_REFS) for r in rows)
+
+
+def _pairwise_title(g: dict) -> str:
+    return _agg_title(g).replace("Aggregate: ", "Pairwise, on the tasks both have: ", 1)
+
+
+def _pairwise_lines(g: dict, heading: str) -> list[str]:
+    """The pairwise table under an aggregate, in Markdown (see ``_pairwise_shown``)."""
+    if not _pairwise_shown(g):
+        return []
+    header, body = _pairwise_grid(g, _md_esc)
+    return [f"{heading} {_pairwise_title(g)}", "", PAIRWISE_NOTE, ""] + _md_rows(header, body) + [""]
 
 
 def _agg_grid(g: dict, bold, esc) -> tuple[list[str], list[list[str]]]:
@@ -849,6 +935,7 @@ def _markdown(tables, estimators, failed, runs, paths, figures, comparison=(), i
         for g in aggs:
             header, body = _agg_grid(g, lambda s: f"**{s}**", _md_esc)
             lines += [f"### {_agg_title(g)}", "", _agg_caption(g), ""] + _md_rows(header, body) + [""]
+            lines += _pairwise_lines(g, "####")
     if comparison:
         lines += ["## Against the paper", "", COMPARISON_NOTE, ""]
         lines += _md_rows(COMPARISON_HEADER, [[_md_esc(c) for c in r] for r in _comparison_rows(comparison)]) + [""]
@@ -1161,6 +1248,7 @@ def _page(runs, failed, skipped, aggs, figures, *, protocol=None, archive_link=N
                 g = {**g, "rows": sorted(g["rows"], key=lambda r: _page_key(r["algo"]))}
                 header, body = _agg_grid(g, lambda s: f"**{s}**", _md_esc)
                 lines += [f"### {_agg_title(g)}", "", _agg_caption(g), ""] + _md_rows(header, body) + [""]
+                lines += _pairwise_lines(g, "####")
             lines += _metrics_table(aggs, profile)
             lines += [f"![{c}]({p})" for s, c, p in figures if s == ("aggregate", profile) and f"overall-{v}-" in p]
             lines += [""]
@@ -1292,6 +1380,9 @@ def _html(tables, estimators, failed, runs, figures, out: Path, comparison=(), s
                 header, body = _agg_grid(g, lambda s: f"<b>{s}</b>", esc)
                 parts += [f"<h3>{esc(_agg_title(g))}</h3>", f"<p class='note'>{esc(_agg_caption(g))}</p>",
                           _html_table(header, body)]
+                if _pairwise_shown(g):
+                    parts += [f"<h4>{esc(_pairwise_title(g))}</h4>", f"<p class='note'>{esc(PAIRWISE_NOTE)}</p>",
+                              _html_table(*_pairwise_grid(g, esc))]
             parts.append(_html_figures(by_section.get(("aggregate", profile), []), out))
     if comparison:
         parts += ["<h2>Against the paper</h2>", f"<p class='note'>{esc(COMPARISON_NOTE)}</p>",
@@ -1423,8 +1514,8 @@ def write_report(paths, out: "str | os.PathLike" = "report", quiet: bool = True,
                  intro: "str | os.PathLike | None" = None, markdown: "str | os.PathLike | None" = None,
                  reps: int = agg.DEFAULT_REPS, seed: int = 0, force: bool = False,
                  archive: "str | os.PathLike | None" = None, findings: "str | os.PathLike | None" = None,
-                 protocol: "str | os.PathLike | None" = None) -> dict:
-    """Read records from ``paths`` and write results.csv/.tex, aggregate.csv, the figures (PNG), index.html and
+                 protocol: "str | os.PathLike | None" = None, aggregate: "tuple[str, ...] | None" = None) -> dict:
+    """Read records from ``paths`` and write results.csv/.tex, aggregate.csv, pairwise.csv, the figures (PNG), index.html and
     results.md (every table) under ``out``.
     ``intro``: a Markdown file placed after the Markdown page's header.
     ``markdown``: write the results page there instead of results.md (e.g. RESULTS.md), its links relative to it:
@@ -1432,11 +1523,13 @@ def write_report(paths, out: "str | os.PathLike" = "report", quiet: bool = True,
     Markdown file of ``## `` questions) a linked list of them; ``protocol`` names the protocol file and its commit.
     ``archive``: write the runs of profiles that are not today's (``is_current``) there, every table, and leave
     them out of everything else.
-    ``reps``, ``seed``: the bootstrap resamples behind the aggregates' intervals (see ``aggregates``).
+    ``reps``, ``seed``: the bootstrap resamples behind the aggregates' intervals (see ``aggregates``);
+    ``aggregate``: the algorithms that enter them (``aggregates``' ``algos``; not applied to the archive).
     No output may be one of the files read, and an existing ``markdown`` or ``archive`` file that is not a report is
     replaced only with ``force`` (``dmc.paths.check_output``).
 
-    Returns the paths written: {"csv", "md", "tex", "html", "aggregate_csv": str, "figures": [str, ...]} ("md" is
+    Returns the paths written: {"csv", "md", "tex", "html", "aggregate_csv", "pairwise_csv": str,
+    "figures": [str, ...]} ("md" is
     ``markdown`` where given; "markdown", "archive" where given), and "skipped": [{"from", "reason"}, ...], the
     records read but not counted (see ``load_records``) and the figures that could not be drawn from a record; the
     Markdown page and index.html list them too.
@@ -1454,7 +1547,7 @@ def write_report(paths, out: "str | os.PathLike" = "report", quiet: bool = True,
     runs = [r for r in runs if is_current(r)] if archive is not None else runs
     summary = summarize(runs)
     tables = _tables(summary)
-    aggs = aggregates(runs, reps=reps, seed=seed)
+    aggs = aggregates(runs, reps=reps, seed=seed, algos=aggregate)
     figures = []
     for section, cap, path, draw, args, *where in tqdm(_figure_jobs(runs, estimators, tables, out / "figures", aggs),
                                                        desc="figures", disable=quiet):
@@ -1468,9 +1561,11 @@ def write_report(paths, out: "str | os.PathLike" = "report", quiet: bool = True,
     writer.writeheader()
     writer.writerows(summary)
     written = {"csv": out / "results.csv", "md": Path(markdown) if markdown is not None else out / "results.md",
-               "tex": out / "results.tex", "html": out / "index.html", "aggregate_csv": out / "aggregate.csv"}
+               "tex": out / "results.tex", "html": out / "index.html", "aggregate_csv": out / "aggregate.csv",
+               "pairwise_csv": out / "pairwise.csv"}
     write_text_atomic(written["csv"], buf.getvalue())
     write_text_atomic(written["aggregate_csv"], _aggregate_csv(aggs))
+    write_text_atomic(written["pairwise_csv"], _pairwise_csv(aggs))
     comparison = paper_comparison(summary)
     if markdown is None:
         rel = [(s, c, Path(p).relative_to(out).as_posix()) for s, c, p in figures]
