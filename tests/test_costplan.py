@@ -75,3 +75,23 @@ def test_the_diffusion_stage_is_scaled_to_the_jobs_denoiser_steps_where_no_recor
             train=1000)
     (job,) = predict(plan(spec), cpu, [recs])["jobs"]
     assert job["seconds"] == 60 + 1500 + 200 + 1000 and "scaled" not in job["basis"]
+
+
+def test_cached_stages_do_not_price_the_making_and_estimators_set_the_kind(tmp_path):
+    recs = tmp_path / "records"
+    recs.mkdir()
+    # seed 0 made the OT scores (3000 s); seeds 1 and 2 loaded them (under a second): the making costs 3000
+    _record(recs, "hopper-gravity-m-m", "otdf", 0, datasets=1, scores=3000, prior=100, train=1800)
+    _record(recs, "hopper-gravity-m-m", "otdf", 1, datasets=1, scores=0.4, prior=0.001, train=1700)
+    _record(recs, "hopper-gravity-m-m", "otdf", 2, datasets=1, scores=0.5, prior=0.002, train=1900)
+    # a cheap classifier estimator on walker2d: not the kind of an optimal transport
+    _record(recs, "walker2d-gravity-m-m", "dara", 0, datasets=1, scores=30, train=600)
+    spec = make_spec("test", tasks=["hopper-kinematic-m-m", "walker2d-gravity-m-m"], algos=["otdf"], seeds=[0, 1],
+                     out=str(tmp_path / "sweep"))
+    got = predict(plan(spec), get_run_profile("cpu"), [recs])
+    by = {j["name"]: j for j in got["jobs"]}
+    assert by["hopper-kinematic-m-m-otdf-cpu-s0"]["seconds"] == 1 + 3000 + 100 + 1800
+    assert by["hopper-kinematic-m-m-otdf-cpu-s1"]["seconds"] == 1800
+    # walker2d has no transport record: otdf on other robots prices it, not DARA's classifier
+    assert by["walker2d-gravity-m-m-otdf-cpu-s0"]["basis"].startswith("same algorithm, other robots")
+    assert by["walker2d-gravity-m-m-otdf-cpu-s0"]["seconds"] == 1 + 3000 + 100 + 1800

@@ -7,7 +7,8 @@ without diffusion, with or without the source), then to the same algorithm on an
 record of that step count. Shared work is counted once: the source dataset of a robot once per
 grid (the largest ``datasets`` time seen for that robot: a made source, not a cached one), and under
 ``stages_per="task"`` the cached stages (scores, diffusion, prior) once per (task, algorithm), by
-its first seed. Jobs whose ``result.json`` or published record exists are done and cost nothing.
+its first seed, priced by the records that made them (not those that loaded them from the cache).
+Jobs whose ``result.json`` or published record exists are done and cost nothing.
 The diffusion stage comes from records of the job's own denoiser training steps where there are any;
 else from the others' scaled by the ratio of training steps (an upper bound: the sampling in that
 stage does not scale), and the job's basis says so.
@@ -61,16 +62,29 @@ def _diffusion_steps(budgets: dict | None):
 
 
 def _kind(algo: str):
-    """What drives an algorithm's cost: diffusion or not, the source or not, a gap estimator or not."""
+    """What drives an algorithm's cost: diffusion or not, the source or not, and which gap estimator (an optimal
+    transport costs far more than a classifier)."""
     from dmc.experiments.algos import ALGOS
 
     a = ALGOS.get(algo)
-    return None if a is None else ("kind", a.diffusion, a.use_source, a.estimator is None)
+    return None if a is None else ("kind", a.diffusion, a.use_source, a.estimator)
 
 
 def _median(values) -> float:
     values = [float(v) for v in values if isinstance(v, (int, float))]
     return statistics.median(values) if values else 0.0
+
+
+MADE = 0.1  # a cached stage loads in under this share of the time that making it took
+
+
+def _made_median(values) -> float:
+    """The median time of a cacheable stage over the records that made it: under ``stages_per="task"`` a task's
+    later seeds load its stages in a fraction of a second, and a median over all seeds would price the making
+    at that."""
+    values = [float(v) for v in values if isinstance(v, (int, float))]
+    top = max(values, default=0.0)
+    return _median([v for v in values if v >= MADE * top])
 
 
 class CostModel:
@@ -97,7 +111,7 @@ class CostModel:
             rows = self.by_key.get(key)
             if rows:
                 names = {k for r in rows for k in r if not k.startswith("_")}
-                med = {k: _median(r.get(k) for r in rows) for k in names}
+                med = {k: (_made_median if k in STAGES else _median)(r.get(k) for r in rows) for k in names}
                 basis = f"{what} ({len(rows)} records)"
                 if "diffusion" in med and diffusion_steps is not None:
                     med["diffusion"], note = _diffusion_seconds(rows, diffusion_steps)
@@ -110,12 +124,14 @@ def _diffusion_seconds(rows: list[dict], steps: int) -> tuple[float, str]:
     """The diffusion stage of a job whose denoiser trains ``steps`` steps: the median of the records
     with that many, else of the others scaled by steps / theirs (said in the basis)."""
     timed = [r for r in rows if isinstance(r.get("diffusion"), (int, float)) and r["diffusion"] > 0]
+    top = max((r["diffusion"] for r in timed), default=0.0)
+    timed = [r for r in timed if r["diffusion"] >= MADE * top]  # the records that made it (``_made_median``)
     same = [r["diffusion"] for r in timed if r.get("_diffusion_steps") == steps]
     if same:
         return _median(same), ""
     known = [r for r in timed if r.get("_diffusion_steps")]
     if not known:
-        return _median(r.get("diffusion") for r in rows), ""
+        return _made_median(r.get("diffusion") for r in rows), ""
     theirs = sorted({r["_diffusion_steps"] for r in known})
     return (_median(r["diffusion"] * steps / r["_diffusion_steps"] for r in known),
             f"; diffusion scaled from {'/'.join(map(str, theirs))}-step records to {steps}")
