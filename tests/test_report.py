@@ -216,8 +216,8 @@ def test_cli_report(tmp_path, capsys):
     out = tmp_path / "rep"
     assert main(["report", str(tmp_path / "s"), "--out", str(out)]) == 0
     printed = capsys.readouterr().out.split()
-    assert printed[:5] == [str(out / n) for n in (
-        "results.csv", "aggregate.csv", "results.md", "results.tex", "index.html")]
+    assert printed[:6] == [str(out / n) for n in (
+        "results.csv", "aggregate.csv", "pairwise.csv", "results.md", "results.tex", "index.html")]
     assert all(Path(p).exists() for p in printed) and any(p.endswith("-curves.png") for p in printed)
     assert "**30.0±0.0**" in (out / "results.md").read_text()
     assert main(["report", str(tmp_path / "missing")]) == 2
