@@ -28,7 +28,7 @@ test: $(STAMP)
 # committed result records (results/), no training.
 results: $(STAMP)
 	$(BIN)/dmc report results --out results/report --markdown RESULTS.md --archive docs/results-archive.md \
-		--findings docs/findings.md --protocol docs/protocol.md \
+		--findings docs/findings.md --protocol docs/protocol.md --intro docs/results-lead.md \
 		--aggregate dmc,dmc-robust,iql,iql-target,otdf --quiet
 
 bench: $(STAMP)
