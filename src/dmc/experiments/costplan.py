@@ -78,13 +78,17 @@ def _median(values) -> float:
 MADE = 0.1  # a cached stage loads in under this share of the time that making it took
 
 
+def _made(items, seconds=float) -> list:
+    """The items (stage times, or records by ``seconds``) that made a cacheable stage: under
+    ``stages_per="task"`` a task's later seeds load its stages in a fraction of a second, and a median over
+    all seeds would price the making at that."""
+    top = max((seconds(x) for x in items), default=0.0)
+    return [x for x in items if seconds(x) >= MADE * top]
+
+
 def _made_median(values) -> float:
-    """The median time of a cacheable stage over the records that made it: under ``stages_per="task"`` a task's
-    later seeds load its stages in a fraction of a second, and a median over all seeds would price the making
-    at that."""
-    values = [float(v) for v in values if isinstance(v, (int, float))]
-    top = max(values, default=0.0)
-    return _median([v for v in values if v >= MADE * top])
+    """The median time of a cacheable stage over the records that made it (``_made``)."""
+    return _median(_made([float(v) for v in values if isinstance(v, (int, float))]))
 
 
 class CostModel:
@@ -123,9 +127,8 @@ class CostModel:
 def _diffusion_seconds(rows: list[dict], steps: int) -> tuple[float, str]:
     """The diffusion stage of a job whose denoiser trains ``steps`` steps: the median of the records
     with that many, else of the others scaled by steps / theirs (said in the basis)."""
-    timed = [r for r in rows if isinstance(r.get("diffusion"), (int, float)) and r["diffusion"] > 0]
-    top = max((r["diffusion"] for r in timed), default=0.0)
-    timed = [r for r in timed if r["diffusion"] >= MADE * top]  # the records that made it (``_made_median``)
+    timed = _made([r for r in rows if isinstance(r.get("diffusion"), (int, float)) and r["diffusion"] > 0],
+                  lambda r: r["diffusion"])
     same = [r["diffusion"] for r in timed if r.get("_diffusion_steps") == steps]
     if same:
         return _median(same), ""

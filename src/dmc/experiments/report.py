@@ -615,13 +615,22 @@ def aggregates(runs: list[dict], reps: int = agg.DEFAULT_REPS, seed: int = 0,
     return out
 
 
+def _p_fields(r: dict, key: str) -> dict:
+    """A P(ref > X) of a row as CSV fields: key, key_lo, key_hi ("" where there is none)."""
+    return {f"{key}{end}": x for end, x in zip(("", "_lo", "_hi"), r.get(key) or ("",) * 3)}
+
+
+def _p_text(p) -> str:
+    return "–" if p is None else "{:.2f} [{:.2f}, {:.2f}]".format(*p)
+
+
 def _aggregate_csv(aggs: list[dict]) -> str:
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=AGGREGATE_FIELDS, lineterminator="\n")
     writer.writeheader()
     for g in aggs:
         for r in g["rows"]:
-            ps = {f"{key}{end}": x for _, key in P_REFS for end, x in zip(("", "_lo", "_hi"), r[key] or ("",) * 3)}
+            ps = {k: x for _, key in P_REFS for k, x in _p_fields(r, key).items()}
             writer.writerow({"profile": g["profile"], "scope": g["scope"], "variant": g["variant"],
                              **{k: r[k] for k in AGGREGATE_FIELDS[3:12]}, **ps})
     return buf.getvalue()
@@ -635,8 +644,7 @@ def _pairwise_csv(aggs: list[dict]) -> str:
         for r in g.get("pairwise") or []:
             ps = {}
             for _, key in P_REFS:
-                ps.update({f"{key}{end}": x for end, x in zip(("", "_lo", "_hi"), r.get(key) or ("",) * 3)})
-                ps[f"{key}_tasks"] = r.get(f"{key}_tasks", "")
+                ps.update(_p_fields(r, key), **{f"{key}_tasks": r.get(f"{key}_tasks", "")})
             writer.writerow({"profile": g["profile"], "scope": g["scope"], "variant": g["variant"], "algo": r["algo"],
                              **ps})
     return buf.getvalue()
@@ -803,8 +811,7 @@ def _pairwise_grid(g: dict, esc) -> tuple[list[str], list[list[str]]]:
     refs = [(ref, key) for ref, key in P_REFS if any(f"{key}_tasks" in r for r in rows)]
     header = [esc(h) for h in ["Algorithm X"] + [f"P({DISPLAY.get(ref, ref)} > X) [95% CI] (tasks)" for ref, _ in refs]]
     body = [[esc(DISPLAY.get(r["algo"], r["algo"]))]
-            + ["–" if r[key] is None else "{:.2f} [{:.2f}, {:.2f}]".format(*r[key]) + f" ({r[f'{key}_tasks']})"
-               for _, key in refs]
+            + [_p_text(r[key]) + ("" if r[key] is None else f" ({r[f'{key}_tasks']})") for _, key in refs]
             for r in sorted(rows, key=lambda r: _page_key(r["algo"]))]
     return header, body
 
@@ -841,7 +848,7 @@ def _agg_grid(g: dict, bold, esc) -> tuple[list[str], list[list[str]]]:
         for stat in ("iqm", "mean"):
             text = f"{r[stat]:.1f} [{r[f'{stat}_lo']:.1f}, {r[f'{stat}_hi']:.1f}]"
             cells.append(bold(text) if g["bold"][stat] == r["algo"] else text)
-        cells += ["–" if r[key] is None else "{:.2f} [{:.2f}, {:.2f}]".format(*r[key]) for _, key in refs]
+        cells += [_p_text(r[key]) for _, key in refs]
         body.append(cells)
     return header, body
 
@@ -1515,8 +1522,8 @@ def write_report(paths, out: "str | os.PathLike" = "report", quiet: bool = True,
                  reps: int = agg.DEFAULT_REPS, seed: int = 0, force: bool = False,
                  archive: "str | os.PathLike | None" = None, findings: "str | os.PathLike | None" = None,
                  protocol: "str | os.PathLike | None" = None, aggregate: "tuple[str, ...] | None" = None) -> dict:
-    """Read records from ``paths`` and write results.csv/.tex, aggregate.csv, pairwise.csv, the figures (PNG), index.html and
-    results.md (every table) under ``out``.
+    """Read records from ``paths`` and write results.csv/.tex, aggregate.csv, pairwise.csv, the figures (PNG),
+    index.html and results.md (every table) under ``out``.
     ``intro``: a Markdown file placed after the Markdown page's header.
     ``markdown``: write the results page there instead of results.md (e.g. RESULTS.md), its links relative to it:
     what was run, per-task tables of the primary metric, aggregates, learning curves, and with ``findings`` (a
