@@ -615,9 +615,9 @@ def aggregates(runs: list[dict], reps: int = agg.DEFAULT_REPS, seed: int = 0,
     return out
 
 
-def _p_fields(r: dict, key: str) -> dict:
-    """A P(ref > X) of a row as CSV fields: key, key_lo, key_hi ("" where there is none)."""
-    return {f"{key}{end}": x for end, x in zip(("", "_lo", "_hi"), r.get(key) or ("",) * 3)}
+def _p_fields(key: str, p) -> dict:
+    """A P(ref > X), (p, lo, hi) or None, as CSV fields: key, key_lo, key_hi ("" where there is none)."""
+    return {f"{key}{end}": x for end, x in zip(("", "_lo", "_hi"), p or ("",) * 3)}
 
 
 def _p_text(p) -> str:
@@ -630,7 +630,7 @@ def _aggregate_csv(aggs: list[dict]) -> str:
     writer.writeheader()
     for g in aggs:
         for r in g["rows"]:
-            ps = {k: x for _, key in P_REFS for k, x in _p_fields(r, key).items()}
+            ps = {k: x for _, key in P_REFS for k, x in _p_fields(key, r[key]).items()}
             writer.writerow({"profile": g["profile"], "scope": g["scope"], "variant": g["variant"],
                              **{k: r[k] for k in AGGREGATE_FIELDS[3:12]}, **ps})
     return buf.getvalue()
@@ -644,7 +644,7 @@ def _pairwise_csv(aggs: list[dict]) -> str:
         for r in g.get("pairwise") or []:
             ps = {}
             for _, key in P_REFS:
-                ps.update(_p_fields(r, key), **{f"{key}_tasks": r.get(f"{key}_tasks", "")})
+                ps.update(_p_fields(key, r.get(key)), **{f"{key}_tasks": r.get(f"{key}_tasks", "")})
             writer.writerow({"profile": g["profile"], "scope": g["scope"], "variant": g["variant"], "algo": r["algo"],
                              **ps})
     return buf.getvalue()
