@@ -8,7 +8,10 @@ record of that step count. Shared work is counted once: the source dataset of a 
 grid (the largest ``datasets`` time seen for that robot: a made source, not a cached one), and under
 ``stages_per="task"`` the cached stages (scores, diffusion, prior) once per (task, algorithm), by
 its first seed, priced by the records that made them (not those that loaded them from the cache).
-Jobs whose ``result.json`` or published record exists are done and cost nothing.
+Jobs whose ``result.json`` or published record exists are done and cost nothing, and what they made is
+taken as cached, as is what the records made: a seed of a (task, algorithm) with a done seed or a record
+at the same learner steps trains only, and a robot with one pays no source. On a machine without that
+cache (a fresh clone) those stages cost again: the plan gives that total beside.
 The diffusion stage comes from records of the job's own denoiser training steps where there are any;
 else from the others' scaled by the ratio of training steps (an upper bound: the sampling in that
 stage does not scale), and the job's basis says so.
@@ -97,6 +100,7 @@ class CostModel:
     def __init__(self, records: list[dict]):
         self.by_key: dict[tuple, list[dict]] = defaultdict(list)
         self.making: dict[str, float] = defaultdict(float)
+        self.made = {(r["task"], r["algo"], _steps(r)) for r in records}  # (task, algorithm, steps) with a run
         for r in records:
             s = {**r["stage_seconds"], "_diffusion_steps": _diffusion_steps(r.get("budgets"))}
             self.by_key[_robot(r["task"]), r["algo"], _steps(r)].append(s)
@@ -140,28 +144,51 @@ def _diffusion_seconds(rows: list[dict], steps: int) -> tuple[float, str]:
             f"; diffusion scaled from {'/'.join(map(str, theirs))}-step records to {steps}")
 
 
-def predict(jobs, profile, paths) -> dict:
-    """The predicted core-seconds of ``jobs`` (``dmc.experiments.sweep.Job``) under ``profile``
-    (a ``RunProfile``), from the records under ``paths``: per task, per job and in all."""
-    model = CostModel(_records(paths))
-    per_task: dict[str, float] = {j.task: 0.0 for j in jobs}  # the grid's task order
-    rows, paid_stages, paid_robots = [], set(), set()
-    for job in sorted(jobs, key=lambda j: j.seed):  # a task's first seed pays its stages
-        done = (job.folder / "result.json").exists() or job.published_record() is not None
+def _price(jobs, done_of, model, profile, cached: bool) -> list[tuple]:
+    """(job, seconds, basis) for each job, a task's first seed to go paying its stages. With ``cached``
+    what the done jobs and the records made (their robot's source, their (task, algorithm)'s stages) is in
+    the stage cache of this machine and costs nothing again."""
+    def stage_key(job):
+        return (job.task, job.algo) if profile.stages_per == "task" else (job.task, job.algo, job.seed)
+
+    paid_stages, paid_robots = set(), set()
+    if cached:  # a done job of the grid, or a record of the same task, algorithm and steps, made them
+        made = [(j.task, j.algo) for j in jobs if done_of[j.name]]
+        made += [(t, a) for t, a, steps in model.made if steps == profile.iql_steps]
+        if profile.stages_per == "task":
+            paid_stages = set(made)
+        paid_robots = {_robot(t) for t, _ in made}
+    out = []
+    for job in sorted(jobs, key=lambda j: j.seed):
         med, basis = model.stages(job.task, job.algo, profile.iql_steps, _diffusion_steps(profile.budgets()))
         seconds = 0.0
-        if not done:
+        if not done_of[job.name]:
             seconds += med.get("train", 0.0)
-            stage_key = (job.task, job.algo) if profile.stages_per == "task" else (job.task, job.algo, job.seed)
-            if stage_key not in paid_stages:
+            if stage_key(job) not in paid_stages:
                 seconds += sum(med.get(k, 0.0) for k in STAGES)
-                paid_stages.add(stage_key)
+                paid_stages.add(stage_key(job))
             if _robot(job.task) not in paid_robots:
                 seconds += model.making.get(_robot(job.task), 0.0)
                 paid_robots.add(_robot(job.task))
+        out.append((job, seconds, basis))
+    return out
+
+
+def predict(jobs, profile, paths) -> dict:
+    """The predicted core-seconds of ``jobs`` (``dmc.experiments.sweep.Job``) under ``profile``
+    (a ``RunProfile``), from the records under ``paths``: per task, per job and in all, taking what the
+    done jobs made as cached; ``core_hours_uncached`` is the total on a machine without that cache."""
+    model = CostModel(_records(paths))
+    done_of = {j.name: (j.folder / "result.json").exists() or j.published_record() is not None for j in jobs}
+    per_task: dict[str, float] = {j.task: 0.0 for j in jobs}  # the grid's task order
+    rows = []
+    fresh = {job.name: seconds for job, seconds, _ in _price(jobs, done_of, model, profile, cached=False)}
+    for job, seconds, basis in _price(jobs, done_of, model, profile, cached=True):
         per_task[job.task] += seconds
-        rows.append({"name": job.name, "done": done, "seconds": seconds, "basis": basis})
-    return {"records": model.n, "jobs": rows, "tasks": dict(per_task), "core_hours": sum(per_task.values()) / 3600}
+        rows.append({"name": job.name, "done": done_of[job.name], "seconds": seconds,
+                     "seconds_uncached": fresh[job.name], "basis": basis})
+    return {"records": model.n, "jobs": rows, "tasks": dict(per_task), "core_hours": sum(per_task.values()) / 3600,
+            "core_hours_uncached": sum(fresh.values()) / 3600}
 
 
 def format_plan(plan: dict) -> str:
@@ -174,6 +201,10 @@ def format_plan(plan: dict) -> str:
                       if not j["done"] and not j["basis"].startswith("same robot")})
     scaled = sorted({j["basis"].split("; ", 1)[1] for j in plan["jobs"] if not j["done"] and "; diffusion scaled" in j["basis"]})
     lines.append(f"  in all: {todo} runs to go, {plan['core_hours']:.1f} core-hours")
+    extra = plan.get("core_hours_uncached", plan["core_hours"]) - plan["core_hours"]
+    if extra > 0.05:
+        lines.append(f"  (the sources and stages of the done runs and records taken as cached here; without that cache "
+                     f"{plan['core_hours_uncached']:.1f} core-hours)")
     for g in guesses:
         lines.append(f"  (some jobs have no record of their own robot and algorithm: {g})")
     for g in scaled:
