@@ -10,11 +10,12 @@ from dmc.experiments.profiles import get_run_profile
 from dmc.experiments.sweep import make_spec, plan
 
 
-def _record(folder, task, algo, seed, diffusion_steps=None, **stages):
+def _record(folder, task, algo, seed, diffusion_steps=None, extra=None, **stages):
     budgets = {"iql_steps": 60000}
     if diffusion_steps is not None:
         budgets.update(diffusion="cpu", diffusion_overrides={"train_steps": diffusion_steps})
-    rec = {"task": task, "algo": algo, "seed": seed, "profile": "cpu", "budgets": budgets, "stage_seconds": stages}
+    rec = {"task": task, "algo": algo, "seed": seed, "profile": "cpu", "budgets": budgets, "stage_seconds": stages,
+           **(extra or {})}
     (folder / f"{task}-{algo}-s{seed}-{diffusion_steps}.json").write_text(json.dumps(rec))
 
 
@@ -29,47 +30,23 @@ def test_the_plan_counts_shared_work_once_and_skips_what_is_done(tmp_path):
     jobs = plan(spec)
     cpu = get_run_profile("cpu")
     got = predict(jobs, cpu, [recs])
-    by = {j["name"]: j["seconds_uncached"] for j in got["jobs"]}  # on a machine with no stage cache
+    by = {j["name"]: j["seconds"] for j in got["jobs"]}
     # the first job of the grid pays the robot's source (the largest datasets time, 300 s) once
     assert by["hopper-gravity-m-m-dmc-cpu-s0"] == 300 + 60 + 600 + 200 + 1100  # stages once per task...
     assert by["hopper-gravity-m-m-dmc-cpu-s1"] == 1100  # ...the second seed trains only (median 1100)
     assert by["hopper-kinematic-m-m-iql-cpu-s0"] == 500
     # dmc on hopper-kinematic has no record of its own: the same robot and algorithm's are used
     assert by["hopper-kinematic-m-m-dmc-cpu-s0"] == 60 + 600 + 200 + 1100
-    assert abs(got["core_hours_uncached"] * 3600 - sum(by.values())) < 1e-6
-    # on the machine that made the records their source and stages are cached: hopper-gravity dmc trains
-    # only, hopper-kinematic dmc (no record) pays its stages but not the robot's source
-    here = {j["name"]: j["seconds"] for j in got["jobs"]}
-    assert here["hopper-gravity-m-m-dmc-cpu-s0"] == here["hopper-gravity-m-m-dmc-cpu-s1"] == 1100
-    assert here["hopper-kinematic-m-m-dmc-cpu-s0"] == 60 + 600 + 200 + 1100
-    assert abs(got["core_hours"] * 3600 - sum(here.values())) < 1e-6
-    assert "without that cache" in format_plan(got)
+    assert abs(got["core_hours"] * 3600 - sum(by.values())) < 1e-6
     # stages per run: every seed pays its stages
     per_run = predict(jobs, get_run_profile("cpu", stages_per="run"), [recs])
     assert {j["name"]: j["seconds"] for j in per_run["jobs"]}["hopper-gravity-m-m-dmc-cpu-s1"] == 860 + 1100
-    # a finished run costs nothing, and on a fresh machine its task's next seed pays the stages it made
+    # a finished run costs nothing
     done = jobs[0].folder
     done.mkdir(parents=True)
     (done / "result.json").write_text("{}")
-    assert jobs[0].name == "hopper-gravity-m-m-dmc-cpu-s0"
     again = {j["name"]: j for j in predict(jobs, cpu, [recs])["jobs"]}
-    assert again[jobs[0].name]["done"] and again[jobs[0].name]["seconds"] == again[jobs[0].name]["seconds_uncached"] == 0
-    assert again["hopper-gravity-m-m-dmc-cpu-s1"]["seconds_uncached"] == 860 + 1100  # the source: hopper-kinematic's
-    assert again["hopper-gravity-m-m-dmc-cpu-s1"]["seconds"] == 1100
-
-
-def test_a_done_seed_makes_its_stages_cached_for_the_next(tmp_path):
-    """Without records of its own task, a grid's done seed still made its task's stages on this machine."""
-    recs = tmp_path / "records"
-    recs.mkdir()
-    _record(recs, "hopper-kinematic-m-m", "dmc", 0, datasets=300, scores=60, diffusion=600, prior=200, train=1000)
-    spec = make_spec("test", tasks=["hopper-gravity-m-m"], algos=["dmc"], seeds=[0, 1], out=str(tmp_path / "sweep"))
-    jobs = plan(spec)
-    jobs[0].folder.mkdir(parents=True)
-    (jobs[0].folder / "result.json").write_text("{}")
-    got = {j["name"]: j for j in predict(jobs, get_run_profile("cpu"), [recs])["jobs"]}
-    assert got["hopper-gravity-m-m-dmc-cpu-s1"]["seconds"] == 1000
-    assert got["hopper-gravity-m-m-dmc-cpu-s1"]["seconds_uncached"] == 300 + 860 + 1000
+    assert again[jobs[0].name]["done"] and again[jobs[0].name]["seconds"] == 0
 
 
 def test_sweep_plan_prints_and_runs_nothing(tmp_path, capsys):
@@ -92,13 +69,13 @@ def test_the_diffusion_stage_is_scaled_to_the_jobs_denoiser_steps_where_no_recor
     spec = make_spec("test", tasks=["hopper-gravity-m-m"], algos=["dmc"], seeds=[0], out=str(tmp_path / "sweep"))
     cpu = get_run_profile("cpu")  # its denoiser trains 30k steps
     (job,) = predict(plan(spec), cpu, [recs])["jobs"]
-    assert job["seconds_uncached"] == 60 + 3 * 600 + 200 + 1000
+    assert job["seconds"] == 60 + 3 * 600 + 200 + 1000
     assert job["basis"].endswith("; diffusion scaled from 10000-step records to 30000")
     # a record of the job's own budget is used as it is, and the others are not mixed in
     _record(recs, "hopper-gravity-m-m", "dmc", 0, diffusion_steps=30000, scores=60, diffusion=1500, prior=200,
             train=1000)
     (job,) = predict(plan(spec), cpu, [recs])["jobs"]
-    assert job["seconds_uncached"] == 60 + 1500 + 200 + 1000 and "scaled" not in job["basis"]
+    assert job["seconds"] == 60 + 1500 + 200 + 1000 and "scaled" not in job["basis"]
 
 
 def test_cached_stages_do_not_price_the_making_and_estimators_set_the_kind(tmp_path):
@@ -114,8 +91,42 @@ def test_cached_stages_do_not_price_the_making_and_estimators_set_the_kind(tmp_p
                      out=str(tmp_path / "sweep"))
     got = predict(plan(spec), get_run_profile("cpu"), [recs])
     by = {j["name"]: j for j in got["jobs"]}
-    assert by["hopper-kinematic-m-m-otdf-cpu-s0"]["seconds_uncached"] == 1 + 3000 + 100 + 1800
-    assert by["hopper-kinematic-m-m-otdf-cpu-s1"]["seconds_uncached"] == 1800
+    assert by["hopper-kinematic-m-m-otdf-cpu-s0"]["seconds"] == 1 + 3000 + 100 + 1800
+    assert by["hopper-kinematic-m-m-otdf-cpu-s1"]["seconds"] == 1800
     # walker2d has no transport record: otdf on other robots prices it, not DARA's classifier
     assert by["walker2d-gravity-m-m-otdf-cpu-s0"]["basis"].startswith("same algorithm, other robots")
-    assert by["walker2d-gravity-m-m-otdf-cpu-s0"]["seconds_uncached"] == 1 + 3000 + 100 + 1800
+    assert by["walker2d-gravity-m-m-otdf-cpu-s0"]["seconds"] == 1 + 3000 + 100 + 1800
+
+
+def _stage(root, stage, key, estimator, **inputs):
+    (root / stage / key).mkdir(parents=True)
+    marker = {"stage": stage, "config": {"estimator": estimator} if estimator else {}, "inputs": inputs}
+    (root / stage / key / "stage.json").write_text(json.dumps(marker))
+
+
+def test_what_the_stage_cache_holds_is_free_and_the_empty_cache_total_is_beside(tmp_path):
+    recs, cache = tmp_path / "records", tmp_path / "stages"
+    recs.mkdir()
+    source = tmp_path / "hopper-source.hdf5"
+    source.write_bytes(b"x")
+    ran = {"algo_fields": {"estimator": "transport", "diffusion": False},
+           "inputs": {"source": "aa", "target": "bb", "scores": "cc"}, "source_file": str(source)}
+    _record(recs, "hopper-gravity-m-m", "otdf", 0, extra=ran, datasets=300, scores=3000, prior=100, train=1800)
+    spec = make_spec("test", tasks=["hopper-gravity-m-m"], algos=["otdf"], seeds=[1, 2], out=str(tmp_path / "sweep"))
+    cpu = get_run_profile("cpu")
+
+    def seconds(**kw):
+        return {j["name"]: j["seconds"] for j in predict(plan(spec), cpu, [recs], **kw)["jobs"]}
+
+    # an empty cache: the first seed to go makes the OT scores; the source file is here, so no source
+    assert seconds(cache_root=cache)["hopper-gravity-m-m-otdf-cpu-s1"] == 3000 + 100 + 1800
+    # scores of another estimator on the same pair are not the transport's
+    _stage(cache, "scores", "k1", "knn", source="aa", target="bb")
+    assert seconds(cache_root=cache)["hopper-gravity-m-m-otdf-cpu-s1"] == 3000 + 100 + 1800
+    _stage(cache, "scores", "k2", "transport", source="aa", target="bb")
+    got = predict(plan(spec), cpu, [recs], cache_root=cache)
+    assert [j["seconds"] for j in got["jobs"]] == [1800, 1800]
+    assert [j["seconds_uncached"] for j in got["jobs"]] == [300 + 3000 + 100 + 1800, 1800]
+    assert "with an empty cache 1.9 core-hours" in format_plan(got)
+    source.unlink()  # the source file gone: the robot's source is made again
+    assert seconds(cache_root=cache)["hopper-gravity-m-m-otdf-cpu-s1"] == 300 + 1800

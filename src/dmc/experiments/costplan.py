@@ -8,10 +8,10 @@ record of that step count. Shared work is counted once: the source dataset of a 
 grid (the largest ``datasets`` time seen for that robot: a made source, not a cached one), and under
 ``stages_per="task"`` the cached stages (scores, diffusion, prior) once per (task, algorithm), by
 its first seed, priced by the records that made them (not those that loaded them from the cache).
-Jobs whose ``result.json`` or published record exists are done and cost nothing, and what they made is
-taken as cached, as is what the records made: a seed of a (task, algorithm) with a done seed or a record
-at the same learner steps trains only, and a robot with one pays no source. On a machine without that
-cache (a fresh clone) those stages cost again: the plan gives that total beside.
+Jobs whose ``result.json`` or published record exists are done and cost nothing. What this machine's
+stage cache already holds is free: a (task, algorithm) whose record's scores and diffusion stages are
+there (matched by the record's input hashes) trains only, and a robot whose source file is there pays no
+source. The total with an empty cache (a fresh clone) is given beside.
 The diffusion stage comes from records of the job's own denoiser training steps where there are any;
 else from the others' scaled by the ratio of training steps (an upper bound: the sampling in that
 stage does not scale), and the job's basis says so.
@@ -24,6 +24,7 @@ import statistics
 from collections import defaultdict
 from pathlib import Path
 
+from dmc.experiments.cache import MARKER
 from dmc.paths import NotReadable, read_bounded
 
 STAGES = ("scores", "diffusion", "prior")
@@ -100,7 +101,7 @@ class CostModel:
     def __init__(self, records: list[dict]):
         self.by_key: dict[tuple, list[dict]] = defaultdict(list)
         self.making: dict[str, float] = defaultdict(float)
-        self.made = {(r["task"], r["algo"], _steps(r)) for r in records}  # (task, algorithm, steps) with a run
+        self.records = records
         for r in records:
             s = {**r["stage_seconds"], "_diffusion_steps": _diffusion_steps(r.get("budgets"))}
             self.by_key[_robot(r["task"]), r["algo"], _steps(r)].append(s)
@@ -144,20 +145,49 @@ def _diffusion_seconds(rows: list[dict], steps: int) -> tuple[float, str]:
             f"; diffusion scaled from {'/'.join(map(str, theirs))}-step records to {steps}")
 
 
-def _price(jobs, done_of, model, profile, cached: bool) -> list[tuple]:
-    """(job, seconds, basis) for each job, a task's first seed to go paying its stages. With ``cached``
-    what the done jobs and the records made (their robot's source, their (task, algorithm)'s stages) is in
-    the stage cache of this machine and costs nothing again."""
+def _cache_index(root: Path) -> dict[str, list[tuple[dict, set]]]:
+    """(config, input hashes) of every finished stage in a stage cache, by stage name."""
+    out: dict[str, list[tuple[dict, set]]] = defaultdict(list)
+    for marker in root.glob(f"*/*/{MARKER}"):
+        try:
+            rec = json.loads(read_bounded(marker))
+        except (NotReadable, ValueError):
+            continue
+        if isinstance(rec, dict) and isinstance(rec.get("inputs"), dict):
+            out[str(rec.get("stage"))].append((rec.get("config") or {}, {str(v) for v in rec["inputs"].values()}))
+    return out
+
+
+def _stages_cached(rec: dict, index) -> bool:
+    """Whether the stage cache holds the expensive stages this record ran: its estimator's scores and its
+    diffusion, each a finished stage on the record's own input hashes (the prior, minutes, goes with them)."""
+    fields, inputs = rec.get("algo_fields"), {str(v) for v in (rec.get("inputs") or {}).values()}
+    if not isinstance(fields, dict) or not inputs:  # a record that does not say what it ran
+        return False
+    needed = [("scores", fields.get("estimator"))] if fields.get("estimator") else []
+    needed += [("diffusion", None)] if fields.get("diffusion") else []
+    return all(any(ins and ins <= inputs and (est is None or cfg.get("estimator") == est) for cfg, ins in index[stage])
+               for stage, est in needed)
+
+
+def _made_here(model, profile, cache_root: Path) -> tuple[set, set]:
+    """The (task, algorithm) pairs whose stages, and the robots whose source dataset, this machine's cache
+    holds, from the records at the profile's learner steps."""
+    index = _cache_index(cache_root)
+    recs = [r for r in model.records if _steps(r) == profile.iql_steps]
+    stages = {(r["task"], r["algo"]) for r in recs if _stages_cached(r, index)}
+    robots = {_robot(r["task"]) for r in recs if isinstance(r.get("source_file"), str) and Path(r["source_file"]).is_file()}
+    return stages, robots
+
+
+def _price(jobs, done_of, model, profile, here: tuple[set, set] = (set(), set())) -> list[tuple]:
+    """(job, seconds, basis) for each job, a task's first seed to go paying its stages; ``here`` holds the
+    (task, algorithm) pairs and robots whose stages and sources are already in the cache (``_made_here``)."""
     def stage_key(job):
         return (job.task, job.algo) if profile.stages_per == "task" else (job.task, job.algo, job.seed)
 
-    paid_stages, paid_robots = set(), set()
-    if cached:  # a done job of the grid, or a record of the same task, algorithm and steps, made them
-        made = [(j.task, j.algo) for j in jobs if done_of[j.name]]
-        made += [(t, a) for t, a, steps in model.made if steps == profile.iql_steps]
-        if profile.stages_per == "task":
-            paid_stages = set(made)
-        paid_robots = {_robot(t) for t, _ in made}
+    paid_stages = set(here[0]) if profile.stages_per == "task" else set()
+    paid_robots = set(here[1])
     out = []
     for job in sorted(jobs, key=lambda j: j.seed):
         med, basis = model.stages(job.task, job.algo, profile.iql_steps, _diffusion_steps(profile.budgets()))
@@ -174,16 +204,20 @@ def _price(jobs, done_of, model, profile, cached: bool) -> list[tuple]:
     return out
 
 
-def predict(jobs, profile, paths) -> dict:
+def predict(jobs, profile, paths, cache_root: Path | None = None) -> dict:
     """The predicted core-seconds of ``jobs`` (``dmc.experiments.sweep.Job``) under ``profile``
-    (a ``RunProfile``), from the records under ``paths``: per task, per job and in all, taking what the
-    done jobs made as cached; ``core_hours_uncached`` is the total on a machine without that cache."""
+    (a ``RunProfile``), from the records under ``paths``: per task, per job and in all, with what the stage
+    cache under ``cache_root`` (default this machine's) holds free; ``core_hours_uncached`` is the total
+    with an empty cache."""
+    from dmc.paths import dmc_home
+
     model = CostModel(_records(paths))
+    here = _made_here(model, profile, Path(cache_root) if cache_root else dmc_home() / "stages")
     done_of = {j.name: (j.folder / "result.json").exists() or j.published_record() is not None for j in jobs}
     per_task: dict[str, float] = {j.task: 0.0 for j in jobs}  # the grid's task order
     rows = []
-    fresh = {job.name: seconds for job, seconds, _ in _price(jobs, done_of, model, profile, cached=False)}
-    for job, seconds, basis in _price(jobs, done_of, model, profile, cached=True):
+    fresh = {job.name: seconds for job, seconds, _ in _price(jobs, done_of, model, profile)}
+    for job, seconds, basis in _price(jobs, done_of, model, profile, here):
         per_task[job.task] += seconds
         rows.append({"name": job.name, "done": done_of[job.name], "seconds": seconds,
                      "seconds_uncached": fresh[job.name], "basis": basis})
@@ -203,7 +237,7 @@ def format_plan(plan: dict) -> str:
     lines.append(f"  in all: {todo} runs to go, {plan['core_hours']:.1f} core-hours")
     extra = plan.get("core_hours_uncached", plan["core_hours"]) - plan["core_hours"]
     if extra > 0.05:
-        lines.append(f"  (the sources and stages of the done runs and records taken as cached here; without that cache "
+        lines.append(f"  (the sources and stages already in this machine's cache cost nothing; with an empty cache "
                      f"{plan['core_hours_uncached']:.1f} core-hours)")
     for g in guesses:
         lines.append(f"  (some jobs have no record of their own robot and algorithm: {g})")
