@@ -27,9 +27,14 @@ def stage_key(stage: str, config: dict, inputs: dict[str, str]) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
+def stages_root() -> Path:
+    """This machine's stage cache: one folder per stage name, one per key under it."""
+    return dmc_home() / "stages"
+
+
 def stage_folder(stage: str, config: dict, inputs: dict[str, str], root: Path | None = None) -> Path:
     """Where the stage with this config and these inputs lives (complete once its stage.json exists)."""
-    return (root or dmc_home() / "stages") / stage / stage_key(stage, config, inputs)
+    return (root or stages_root()) / stage / stage_key(stage, config, inputs)
 
 
 def output_files(folder: Path) -> dict[str, str]:

@@ -24,7 +24,7 @@ import statistics
 from collections import defaultdict
 from pathlib import Path
 
-from dmc.experiments.cache import MARKER
+from dmc.experiments.cache import MARKER, stages_root
 from dmc.paths import NotReadable, read_bounded
 
 STAGES = ("scores", "diffusion", "prior")
@@ -101,7 +101,6 @@ class CostModel:
     def __init__(self, records: list[dict]):
         self.by_key: dict[tuple, list[dict]] = defaultdict(list)
         self.making: dict[str, float] = defaultdict(float)
-        self.records = records
         for r in records:
             s = {**r["stage_seconds"], "_diffusion_steps": _diffusion_steps(r.get("budgets"))}
             self.by_key[_robot(r["task"]), r["algo"], _steps(r)].append(s)
@@ -170,11 +169,11 @@ def _stages_cached(rec: dict, index) -> bool:
                for stage, est in needed)
 
 
-def _made_here(model, profile, cache_root: Path) -> tuple[set, set]:
+def _made_here(records, profile, cache_root: Path) -> tuple[set, set]:
     """The (task, algorithm) pairs whose stages, and the robots whose source dataset, this machine's cache
     holds, from the records at the profile's learner steps."""
     index = _cache_index(cache_root)
-    recs = [r for r in model.records if _steps(r) == profile.iql_steps]
+    recs = [r for r in records if _steps(r) == profile.iql_steps]
     stages = {(r["task"], r["algo"]) for r in recs if _stages_cached(r, index)}
     robots = {_robot(r["task"]) for r in recs if isinstance(r.get("source_file"), str) and Path(r["source_file"]).is_file()}
     return stages, robots
@@ -209,10 +208,9 @@ def predict(jobs, profile, paths, cache_root: Path | None = None) -> dict:
     (a ``RunProfile``), from the records under ``paths``: per task, per job and in all, with what the stage
     cache under ``cache_root`` (default this machine's) holds free; ``core_hours_uncached`` is the total
     with an empty cache."""
-    from dmc.paths import dmc_home
-
-    model = CostModel(_records(paths))
-    here = _made_here(model, profile, Path(cache_root) if cache_root else dmc_home() / "stages")
+    records = _records(paths)
+    model = CostModel(records)
+    here = _made_here(records, profile, Path(cache_root) if cache_root else stages_root())
     done_of = {j.name: (j.folder / "result.json").exists() or j.published_record() is not None for j in jobs}
     per_task: dict[str, float] = {j.task: 0.0 for j in jobs}  # the grid's task order
     rows = []
