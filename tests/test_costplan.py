@@ -98,9 +98,11 @@ def test_cached_stages_do_not_price_the_making_and_estimators_set_the_kind(tmp_p
     assert by["walker2d-gravity-m-m-otdf-cpu-s0"]["seconds"] == 1 + 3000 + 100 + 1800
 
 
-def _stage(root, stage, key, estimator, **inputs):
+def _stage(root, stage, key, estimator, info=True, **inputs):
     (root / stage / key).mkdir(parents=True)
     marker = {"stage": stage, "config": {"estimator": estimator} if estimator else {}, "inputs": inputs}
+    if info:
+        marker["info"] = {}
     (root / stage / key / "stage.json").write_text(json.dumps(marker))
 
 
@@ -122,6 +124,9 @@ def test_what_the_stage_cache_holds_is_free_and_the_empty_cache_total_is_beside(
     assert seconds(cache_root=cache)["hopper-gravity-m-m-otdf-cpu-s1"] == 3000 + 100 + 1800
     # scores of another estimator on the same pair are not the transport's
     _stage(cache, "scores", "k1", "knn", source="aa", target="bb")
+    assert seconds(cache_root=cache)["hopper-gravity-m-m-otdf-cpu-s1"] == 3000 + 100 + 1800
+    # a marker without `info` is not a finished stage (verify_stage refuses it): the run would remake it
+    _stage(cache, "scores", "k0", "transport", info=False, source="aa", target="bb")
     assert seconds(cache_root=cache)["hopper-gravity-m-m-otdf-cpu-s1"] == 3000 + 100 + 1800
     _stage(cache, "scores", "k2", "transport", source="aa", target="bb")
     got = predict(plan(spec), cpu, [recs], cache_root=cache)

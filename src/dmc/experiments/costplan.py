@@ -152,7 +152,8 @@ def _cache_index(root: Path) -> dict[str, list[tuple[dict, set]]]:
             rec = json.loads(read_bounded(marker))
         except (NotReadable, ValueError):
             continue
-        if isinstance(rec, dict) and isinstance(rec.get("inputs"), dict):
+        # the keys verify_stage requires of a finished stage (a marker without `info` is not one of ours)
+        if isinstance(rec, dict) and isinstance(rec.get("inputs"), dict) and "info" in rec:
             out[str(rec.get("stage"))].append((rec.get("config") or {}, {str(v) for v in rec["inputs"].values()}))
     return out
 
