@@ -5,8 +5,8 @@ in its commit:
 
     .venv/bin/python tests/test_guard.py --write
 
-The numbers are bitwise where the CPU, JAX and NumPy are the ones the file was written with (its
-``machine``); elsewhere float rounding may differ, and the curves are compared to 1e-3 relative."""
+The numbers are bitwise where the CPU (its name and vector extensions), JAX and NumPy are the ones the
+file was written with (its ``machine``); elsewhere float rounding may differ, and the curves are compared to 1e-3 relative."""
 
 from __future__ import annotations
 
@@ -30,8 +30,18 @@ def machine() -> dict:
 
     from dmc.stamp import stamp
 
-    return {"cpu": stamp().get("cpu"), "machine": platform.machine(), "jax": jax.__version__,
+    return {"cpu": stamp().get("cpu"), "machine": platform.machine(), "simd": simd(), "jax": jax.__version__,
             "numpy": numpy.__version__}
+
+
+def simd() -> str:
+    """The CPU's vector extensions: XLA compiles for them, so two CPUs of one name (a virtual "AMD EPYC")
+    with and without AVX-512 round differently, and only the same set can be held to bitwise equality."""
+    try:
+        flags = next(line for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("flags"))
+    except (OSError, StopIteration):
+        return platform.processor()
+    return " ".join(sorted(f for f in flags.split(":", 1)[1].split() if f.startswith(("avx", "fma", "amx"))))
 
 
 def guard_runs(folder: Path) -> dict:
