@@ -30,18 +30,9 @@ def machine() -> dict:
 
     from dmc.stamp import stamp
 
-    return {"cpu": stamp().get("cpu"), "machine": platform.machine(), "simd": simd(), "jax": jax.__version__,
+    st = stamp()
+    return {"cpu": st.get("cpu"), "machine": platform.machine(), "simd": st.get("cpu_simd"), "jax": jax.__version__,
             "numpy": numpy.__version__}
-
-
-def simd() -> str:
-    """The CPU's vector extensions: XLA compiles for them, so two CPUs of one name (a virtual "AMD EPYC")
-    with and without AVX-512 round differently, and only the same set can be held to bitwise equality."""
-    try:
-        flags = next(line for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("flags"))
-    except (OSError, StopIteration):
-        return platform.processor()
-    return " ".join(sorted(f for f in flags.split(":", 1)[1].split() if f.startswith(("avx", "fma", "amx"))))
 
 
 def guard_runs(folder: Path) -> dict:

@@ -34,14 +34,26 @@ def _git(*args: str) -> str | None:
     return out.stdout.strip() if out.returncode == 0 else None
 
 
-def _cpu_model() -> str:
+def _cpuinfo(key: str) -> str | None:
+    """The first ``key`` line of /proc/cpuinfo (None off Linux)."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
+            if line.startswith(key):
                 return line.split(":", 1)[1].strip()
     except OSError:
         pass
-    return platform.processor() or platform.machine()
+    return None
+
+
+def _cpu_model() -> str:
+    return _cpuinfo("model name") or platform.processor() or platform.machine()
+
+
+def _cpu_simd() -> str | None:
+    """The CPU's vector extensions: XLA compiles for them, so two CPUs of one name (a virtual "AMD EPYC")
+    with and without AVX-512 round the same run differently."""
+    flags = _cpuinfo("flags")
+    return None if flags is None else " ".join(sorted(f for f in flags.split() if f.startswith(("avx", "fma", "amx"))))
 
 
 @functools.lru_cache(maxsize=1)
@@ -49,7 +61,8 @@ def _static() -> dict:
     commit = _git("rev-parse", "HEAD")
     dirty = None if commit is None else bool(_git("status", "--porcelain", "--untracked-files=no"))
     return {"versions": {p: _version(p) for p in PACKAGES}, "git_commit": commit, "git_dirty": dirty,
-            "python": platform.python_version(), "cpu": _cpu_model(), "cpu_count": os.cpu_count()}
+            "python": platform.python_version(), "cpu": _cpu_model(), "cpu_simd": _cpu_simd(),
+            "cpu_count": os.cpu_count()}
 
 
 def stamp() -> dict:
